@@ -1,0 +1,100 @@
+"""End to end: the real DVC graph on tiny params, in a temporary copy of the project."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from xspec.data.hdf5 import check_image_file, read_attrs
+from xspec.data.split import read_split
+
+from .conftest import ROOT
+
+pytestmark = pytest.mark.e2e
+
+
+def _run(cmd: list[str], cwd: Path) -> str:
+    env = dict(os.environ, PATH=f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}")
+    out = subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, check=False)
+    assert out.returncode == 0, f"{' '.join(cmd)} failed:\n{out.stdout}\n{out.stderr}"
+    return out.stdout + out.stderr
+
+
+def _copy_project(dest: Path) -> Path:
+    """The project's files as a fresh clone has them (tracked and not ignored), in a new git repo."""
+    files = subprocess.run(
+        ["git", "ls-files", "-co", "--exclude-standard"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout.split()
+    for rel in files:
+        if (ROOT / rel).is_file():
+            (dest / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.copy2(ROOT / rel, dest / rel)
+    shutil.copy2(ROOT / "tests/params.tiny.yaml", dest / "params.yaml")
+    for path in (dest / "reports").glob("**/*.png"):
+        path.unlink()  # the committed default-run figures must be regenerated, not reused
+    _run(["git", "init", "-q"], dest)
+    return dest
+
+
+@pytest.fixture(scope="module")
+def project(tmp_path_factory) -> Path:
+    proj = _copy_project(tmp_path_factory.mktemp("xspec"))
+    _run(["dvc", "repro"], proj)
+    return proj
+
+
+def test_repro_writes_the_data_and_split(project: Path) -> None:
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    split = read_split(project / "data/split.json")
+    n_train = sum(f["pairs"] for f in params["synthesize"]["flights"] if f["split"] == "train")
+    n_test = sum(f["pairs"] for f in params["synthesize"]["flights"] if f["split"] == "test")
+    assert len(split.train.keys) + len(split.val.keys) == n_train
+    assert len(split.test.keys) == n_test
+    assert not set(split.train.keys) & set(split.val.keys)
+    assert check_image_file(project / split.test.images, read_values=True) == split.test.keys
+    test_flights = {a["flight"] for a in read_attrs(project / split.test.images).values()}
+    train_flights = {a["flight"] for a in read_attrs(project / split.train.images).values()}
+    assert test_flights and train_flights and not test_flights & train_flights
+    assert (project / "reports/figures/dataset_examples.png").stat().st_size > 10_000
+
+
+def test_repro_is_up_to_date_and_params_rerun_only_dependents(project: Path) -> None:
+    assert "up to date" in _run(["dvc", "status"], project)
+    params = (project / "params.yaml").read_text()
+    (project / "params.yaml").write_text(params.replace("seed: 1", "seed: 2"))
+    try:
+        changed = json.loads(_run(["dvc", "status", "--json"], project))
+    finally:
+        (project / "params.yaml").write_text(params)
+    assert set(changed) == {"split"}
+
+
+def test_real_data_source_generates_nothing(project: Path, write_dataset, tmp_path: Path) -> None:
+    """data.source: multipoint reads the user's files; the synthetic images are not rendered."""
+    train, test = write_dataset("training", 6, shape=(32, 40)), write_dataset("test", 2, seed=4)
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    params["data"] = {
+        "source": "multipoint",
+        "train_images": str(train[0]),
+        "train_labels": str(train[1]),
+        "test_images": str(test[0]),
+        "test_labels": str(test[1]),
+    }
+    real = _copy_project(tmp_path / "real")
+    (real / "params.yaml").write_text(yaml.safe_dump(params))
+    _run(["dvc", "repro"], real)
+    assert [p.name for p in (real / "data/synthetic").iterdir()] == ["NOT_GENERATED.txt"]
+    split = read_split(real / "data/split.json")
+    assert split.source == "multipoint" and split.train.images == str(train[0])
+    assert len(split.train.keys) + len(split.val.keys) == 6 and len(split.test.keys) == 2

@@ -1,0 +1,117 @@
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import pytest
+import yaml
+
+from xspec.params import Params, ParamsError, load_params, read_yaml, validate_params
+
+from .conftest import ROOT
+
+
+@pytest.fixture
+def raw() -> dict:
+    return read_yaml(ROOT / "params.yaml")
+
+
+def _write(tmp_path: Path, raw: dict, text: str | None = None) -> Path:
+    path = tmp_path / "params.yaml"
+    path.write_text(text if text is not None else yaml.safe_dump(raw))
+    return path
+
+
+class TestCommittedFiles:
+    @pytest.mark.parametrize("name", ["params.yaml", "tests/params.tiny.yaml"])
+    def test_valid(self, name: str) -> None:
+        assert isinstance(load_params(ROOT / name), Params)
+
+    def test_tiny_has_every_section_of_the_default(self) -> None:
+        default = read_yaml(ROOT / "params.yaml")
+        tiny = read_yaml(ROOT / "tests/params.tiny.yaml")
+        assert set(tiny) == set(default)
+
+
+class TestErrors:
+    def _error(self, tmp_path: Path, raw: dict) -> str:
+        with pytest.raises(ParamsError) as info:
+            load_params(_write(tmp_path, raw))
+        return str(info.value)
+
+    def test_unknown_key(self, tmp_path: Path, raw: dict) -> None:
+        raw["split"]["val_fractoin"] = 0.3
+        msg = self._error(tmp_path, raw)
+        assert "split.val_fractoin" in msg and "unknown key" in msg and "0.3" in msg
+
+    def test_unknown_section(self, tmp_path: Path, raw: dict) -> None:
+        raw["pretrian"] = {"lr": 1}
+        assert "pretrian: unknown key" in self._error(tmp_path, raw)
+
+    def test_wrong_type(self, tmp_path: Path, raw: dict) -> None:
+        raw["synthesize"]["height"] = "tall"
+        msg = self._error(tmp_path, raw)
+        assert "synthesize.height = 'tall'" in msg
+
+    def test_out_of_range(self, tmp_path: Path, raw: dict) -> None:
+        raw["split"]["val_fraction"] = 1.5
+        msg = self._error(tmp_path, raw)
+        assert "split.val_fraction = 1.5" in msg and "less than 1" in msg
+
+    def test_negative_count_in_list(self, tmp_path: Path, raw: dict) -> None:
+        raw["synthesize"]["flights"][2]["pairs"] = -4
+        assert "synthesize.flights[2].pairs = -4" in self._error(tmp_path, raw)
+
+    def test_probability_range(self, tmp_path: Path, raw: dict) -> None:
+        raw["synthesize"]["flights"][0]["haze"] = 1.2
+        assert "synthesize.flights[0].haze = 1.2" in self._error(tmp_path, raw)
+
+    def test_missing_required(self, tmp_path: Path, raw: dict) -> None:
+        del raw["synthesize"]["flights"]
+        msg = self._error(tmp_path, raw)
+        assert "synthesize.flights: required key is missing" in msg
+
+    def test_image_size_multiple_of_8(self, tmp_path: Path, raw: dict) -> None:
+        raw["synthesize"]["width"] = 642
+        assert "multiples of 8" in self._error(tmp_path, raw)
+
+    def test_synthetic_source_pins_paths(self, tmp_path: Path, raw: dict) -> None:
+        raw["data"]["train_images"] = "/elsewhere/training.hdf5"
+        msg = self._error(tmp_path, raw)
+        assert "data" in msg and "/elsewhere/training.hdf5" in msg
+
+    def test_duplicate_flights(self, tmp_path: Path, raw: dict) -> None:
+        raw["synthesize"]["flights"].append(copy.deepcopy(raw["synthesize"]["flights"][0]))
+        assert "unique" in self._error(tmp_path, raw)
+
+    def test_message_names_the_file(self, tmp_path: Path, raw: dict) -> None:
+        raw["split"]["seed"] = -1
+        path = _write(tmp_path, raw)
+        with pytest.raises(ParamsError, match=str(path)):
+            load_params(path)
+
+    def test_missing_file(self, tmp_path: Path) -> None:
+        with pytest.raises(ParamsError, match="not found"):
+            load_params(tmp_path / "nope.yaml")
+
+    def test_not_yaml(self, tmp_path: Path) -> None:
+        with pytest.raises(ParamsError, match="not valid YAML"):
+            load_params(_write(tmp_path, {}, text="data: [unclosed"))
+
+
+class TestDvcStyleValues:
+    """`dvc exp run -S` writes floats like `1e-05` (YAML 1.2); PyYAML alone reads a string."""
+
+    def test_exponent_without_dot_is_a_float(self, tmp_path: Path, raw: dict) -> None:
+        text = yaml.safe_dump(raw).replace("val_fraction: 0.2", "val_fraction: 2e-01")
+        params = load_params(_write(tmp_path, raw, text=text))
+        assert params.split.val_fraction == pytest.approx(0.2)
+
+    def test_yaml12_floats(self, tmp_path: Path) -> None:
+        path = tmp_path / "x.yaml"
+        path.write_text("a: 1e-05\nb: 1.5E+3\nc: 7\nd: .inf\ne: '1e-05'\n")
+        assert read_yaml(path) == {"a": 1e-05, "b": 1500.0, "c": 7, "d": float("inf"), "e": "1e-05"}
+
+    def test_flight_hour_from_dvc_string(self, raw: dict) -> None:
+        raw["synthesize"]["flights"][0]["hour"] = 1e01
+        assert validate_params(raw).synthesize.flights[0].hour == 10.0

@@ -1,0 +1,73 @@
+"""Writing the embedded synthetic dataset to disk in the MultiPoint layout."""
+
+from __future__ import annotations
+
+import os
+import shutil
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+from tqdm import tqdm
+
+from xspec.data.hdf5 import PairWriter
+from xspec.data.synthetic import FlightConditions, RenderedPair, pair_seed, render_pair
+from xspec.params import SYNTHETIC_FILES, SynthesizeParams
+
+# The file names inside the output folder, as `data.*` expects them.
+FILE_NAMES = {key: Path(path).name for key, path in SYNTHETIC_FILES.items()}
+
+
+def flights_from_params(params: SynthesizeParams) -> list[FlightConditions]:
+    return [FlightConditions(**f.model_dump()) for f in params.flights]
+
+
+def _render(job: tuple[int, FlightConditions, int, int, int]) -> RenderedPair:
+    seed, flight, index, height, width = job
+    return render_pair(pair_seed(seed, flight.name, index), flight, height, width)
+
+
+def _jobs(params: SynthesizeParams, split: str) -> Iterator[tuple[str, str, tuple]]:
+    for flight in flights_from_params(params):
+        if flight.split != split:
+            continue
+        for i in range(flight.pairs):
+            key = f"{flight.name}_{i:05d}"
+            yield key, flight.name, (params.seed, flight, i, params.height, params.width)
+
+
+def generate_dataset(params: SynthesizeParams, out_dir: str | Path, workers: int = 0) -> dict:
+    """Render every flight and write the four files of the MultiPoint layout into ``out_dir``.
+
+    Pairs are rendered in ``workers`` processes (0: one per CPU); each pair's seed depends on
+    the flight and its index only, so the files do not depend on the number of workers. The
+    folder is written under a temporary name and renamed at the end, so an interrupted run
+    leaves no half-written dataset.
+
+    Returns:
+        {"train_pairs": int, "test_pairs": int, "bytes": int}
+    """
+    out_dir = Path(out_dir)
+    tmp = out_dir.with_name(out_dir.name + ".tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    workers = workers or os.cpu_count() or 1
+    counts = {}
+    with ProcessPoolExecutor(workers) as pool:
+        for split, images, labels in (
+            ("train", FILE_NAMES["train_images"], FILE_NAMES["train_labels"]),
+            ("test", FILE_NAMES["test_images"], FILE_NAMES["test_labels"]),
+        ):
+            jobs = list(_jobs(params, split))
+            rendered = pool.map(_render, [job for _, _, job in jobs], chunksize=2)
+            with PairWriter(tmp / images, tmp / labels) as writer:
+                bar = tqdm(rendered, total=len(jobs), desc=f"synthesize {split}", unit="pair")
+                for (key, flight, _), pair in zip(jobs, bar, strict=True):
+                    writer.write(
+                        key, pair.optical, pair.thermal, pair.keypoints, {"flight": flight}
+                    )
+            counts[f"{split}_pairs"] = len(jobs)
+    shutil.rmtree(out_dir, ignore_errors=True)
+    os.replace(tmp, out_dir)
+    counts["bytes"] = sum(p.stat().st_size for p in out_dir.iterdir())
+    return counts
