@@ -19,14 +19,14 @@ synthesize:
   seed: 0
   height: 512
   width: 640
-  flights:
-    - {name: t01_morning, hour: 8.5, split: train, pairs: 32, haze: 0.15}
-    - {name: t02_noon, hour: 12.5, split: train, pairs: 32, haze: 0.05}
-    - {name: t03_afternoon, hour: 16.0, split: train, pairs: 32, haze: 0.1}
-    - {name: t04_dusk, hour: 19.5, split: train, pairs: 32, haze: 0.2}
-    - {name: t05_night, hour: 23.0, split: train, pairs: 32, haze: 0.1}
-    - {name: e01_midmorning, hour: 10.0, split: test, pairs: 24, haze: 0.1}
-    - {name: e02_evening, hour: 18.0, split: test, pairs: 24, haze: 0.15}
+  flights:                  # paper: 7 training and 3 test flights, 9340 / 4391 pairs
+    - {name: f01_morning, hour: 8.0, split: train, pairs: 32, haze: 0.15}
+    - {name: f02_noon, hour: 12.5, split: train, pairs: 32, haze: 0.08}
+    - {name: f03_afternoon, hour: 15.5, split: train, pairs: 32, haze: 0.10}
+    - {name: f04_dusk, hour: 19.3, split: train, pairs: 32, haze: 0.20}
+    - {name: f05_night, hour: 22.5, split: train, pairs: 32, haze: 0.05}
+    - {name: t01_midmorning, hour: 10.0, split: test, pairs: 24, haze: 0.12}
+    - {name: t02_evening, hour: 17.5, split: test, pairs: 24, haze: 0.15}
 
 # Training pairs into train and validation (the paper: 80 % / 20 %).
 split:

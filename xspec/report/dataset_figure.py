@@ -1,4 +1,4 @@
-"""Figure of example pairs: visible | thermal | keypoint labels."""
+"""Figure of example pairs: visible | thermal | keypoint labels on each."""
 
 from __future__ import annotations
 
@@ -17,27 +17,27 @@ from xspec.data.hdf5 import ImagePair  # noqa: E402
 def plot_example_pairs(
     pairs: Sequence[tuple[ImagePair, np.ndarray]], path: str | Path, title: str = ""
 ) -> None:
-    """One row per pair: the visible image, the thermal image, and the labels on both.
+    """One row per pair: visible, thermal, and the shared labels drawn on each.
 
     Args:
         pairs: (pair, keypoints) with keypoints (N, 2) int64 (row, col).
         path: the PNG to write (parent folders are created).
     """
     rows = len(pairs)
-    fig, axes = plt.subplots(rows, 3, figsize=(12, 3.1 * rows), squeeze=False)
+    fig, axes = plt.subplots(rows, 4, figsize=(16, 3.4 * rows), squeeze=False)
     for ax_row, (pair, kp) in zip(axes, pairs, strict=True):
         flight = pair.attrs.get("flight", "")
-        ax_row[0].imshow(pair.optical, cmap="gray", vmin=0, vmax=1)
-        ax_row[0].set_title(f"visible  {pair.key}", fontsize=9)
-        ax_row[1].imshow(pair.thermal, cmap="inferno", vmin=0, vmax=1)
-        ax_row[1].set_title(f"thermal  {flight}", fontsize=9)
-        side = np.concatenate([pair.optical, pair.thermal], axis=1)
-        ax_row[2].imshow(side, cmap="gray", vmin=0, vmax=1)
-        w = pair.optical.shape[1]
-        for dx in (0, w):
-            ax_row[2].scatter(kp[:, 1] + dx, kp[:, 0], s=4, c="lime", linewidths=0)
-        ax_row[2].set_title(f"labels ({len(kp)} keypoints, both spectra)", fontsize=9)
-        for ax in ax_row:
+        panels = (
+            (pair.optical, "gray", f"visible  {pair.key}", False),
+            (pair.thermal, "inferno", f"thermal  {flight}", False),
+            (pair.optical, "gray", f"labels on visible ({len(kp)})", True),
+            (pair.thermal, "gray", "the same labels on thermal", True),
+        )
+        for ax, (image, cmap, label, dots) in zip(ax_row, panels, strict=True):
+            ax.imshow(image, cmap=cmap, vmin=0, vmax=1)
+            if dots:
+                ax.scatter(kp[:, 1], kp[:, 0], s=9, c="lime", linewidths=0)
+            ax.set_title(label, fontsize=9)
             ax.set_axis_off()
     if title:
         fig.suptitle(title)
