@@ -36,3 +36,46 @@ stages:
     plots:
       - reports/figures/dataset_examples.png:
           cache: false
+
+  pretrain:
+    foreach: ${pretrain.variants}
+    do:
+      cmd: >-
+        python stages/pretrain.py --params params.yaml --variant ${key} --split data/split.json
+        --checkpoint models/pretrain/${key}.ckpt --out models/pretrain/${key}.pt
+        --live dvclive/pretrain/${key}
+      deps:
+        - stages/pretrain.py
+        - xspec/pretrain.py
+        - xspec/train.py
+        - xspec/losses.py
+        - xspec/metrics.py
+        - xspec/model/network.py
+        - xspec/model/io.py
+        - xspec/data/dataset.py
+        - xspec/data/homography.py
+        - xspec/data/augment.py
+        - xspec/data/hdf5.py
+        - xspec/params.py
+        - data/split.json
+        - ${data.train_images}
+        - ${data.train_labels}
+      params:
+        - model
+        - augment
+        - pretrain.train
+        - pretrain.descriptor_loss
+        - pretrain.detector_weights
+        - pretrain.variants.${key}
+      outs:
+        - models/pretrain/${key}.pt
+        - models/pretrain/${key}.ckpt:
+            persist: true
+            cache: false
+      metrics:
+        - dvclive/pretrain/${key}/metrics.json:
+            cache: false
+      plots:
+        - dvclive/pretrain/${key}/plots/metrics:
+            cache: false
+            x: step

@@ -33,3 +33,54 @@ split:
   seed: 0
   val_fraction: 0.2
   example_pairs: 4
+
+# Training pairs (DESIGN.md "Training pairs"; MultiPoint's homographic and photometric
+# augmentation). Shared by pretraining and fine-tuning.
+augment:
+  crop: [240, 320]          # the paper's 240x320 training crops
+  swap_spectra: true
+  homography:
+    perspective: 0.2
+    scaling: 0.2
+    rotation: 1.5708        # +-pi/2
+    translation_overflow: 0.05
+    patch_ratio: 0.85
+  photometric:
+    enabled: true
+    brightness: 0.15
+    contrast: [0.3, 1.8]
+    noise_std: 0.06
+    speckle: 0.0035
+    shading_ellipses: 20
+    motion_blur: 3
+
+# The MultiPoint network. Paper: width 1.0 (64-64-128-128 encoder, 256-wide heads), 64-D descriptors.
+model:
+  width: 0.25               # paper: 1.0 (a CPU-sized network; width 1 for GPU runs)
+  descriptor_dim: 64
+
+# Pretraining from scratch (stages pretrain@multipoint and pretrain@multipoint_w).
+pretrain:
+  train:
+    seed: 0
+    epochs: 5               # MultiPoint/paper: trained to convergence, then +1000 epochs at lr 1e-5
+    batch_size: 8           # paper: 32
+    lr: 0.003               # paper (MultiPoint pretraining): 1e-4; higher here for the few CPU steps
+    device: auto            # CUDA when present
+    amp: none               # bf16: autocast on CUDA or CPUs with native bf16 (AMX); emulated and slow elsewhere
+    channels_last: true
+    workers: 0
+    processes: 1            # > 1: DDP through torchrun
+    patience: 0             # early stopping on validation loss; 0: off
+    val_batches: 0
+  descriptor_loss:
+    lambda_p: 250.0
+    margin_p: 1.0
+    margin_n: 0.2
+    threshold: 4.0          # px
+  detector_weights:         # rho of the weighted detector loss: 64/65 keypoint, 1/65 dustbin
+    keypoint: 0.984615384615
+    dustbin: 0.015384615385
+  variants:
+    multipoint: {weighted_detector: false, descriptor: 1.0, detector: 1.0}
+    multipoint_w: {weighted_detector: true, descriptor: 1.0, detector: 1.0}

@@ -4,10 +4,52 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from xspec.data.hdf5 import PairWriter
+from xspec.data.split import Split, build_split, write_split
+from xspec.params import DataParams, load_params, read_yaml
 
 ROOT = Path(__file__).resolve().parents[1]
+
+
+def tiny_params(**sections: dict) -> dict:
+    """tests/params.tiny.yaml as a dict, with some sections updated (one level deep)."""
+    raw = read_yaml(ROOT / "tests/params.tiny.yaml")
+    for name, values in sections.items():
+        raw[name] = {**raw.get(name, {}), **values}
+    return raw
+
+
+@pytest.fixture(scope="session")
+def small_study(tmp_path_factory) -> dict[str, Path]:
+    """Rendered synthetic pairs (96x128) in the MultiPoint layout, their split manifest, and a
+    matching params file (`data.source: multipoint` pointing at them, small crops)."""
+    from xspec.data.synthetic import FlightConditions, iter_flight
+
+    root = tmp_path_factory.mktemp("study")
+    paths = {}
+    for split, hour, n in (("train", 11.0, 6), ("test", 21.0, 2)):
+        flight = FlightConditions(f"{split}flight", hour, split, n)
+        images, labels = root / f"{split}.hdf5", root / f"{split}_labels.hdf5"
+        with PairWriter(images, labels) as w:
+            for key, pair in iter_flight(7, flight, 96, 128):
+                w.write(key, pair.optical, pair.thermal, pair.keypoints, {"flight": flight.name})
+        paths[split] = (images, labels)
+    data = {
+        "source": "multipoint",
+        "train_images": str(paths["train"][0]),
+        "train_labels": str(paths["train"][1]),
+        "test_images": str(paths["test"][0]),
+        "test_labels": str(paths["test"][1]),
+    }
+    raw = tiny_params(data=data, augment={"crop": [64, 96]})
+    params_path = root / "params.yaml"
+    params_path.write_text(yaml.safe_dump(raw))
+    params = load_params(params_path)
+    split: Split = build_split(DataParams(**data), params.split)
+    write_split(split, root / "split.json")
+    return {"root": root, "params": params_path, "split": root / "split.json"}
 
 
 @pytest.fixture

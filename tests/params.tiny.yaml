@@ -20,3 +20,21 @@ split:
   seed: 1
   val_fraction: 0.2
   example_pairs: 2
+
+augment:
+  crop: [128, 160]
+  swap_spectra: true
+  homography: {perspective: 0.2, scaling: 0.2, rotation: 1.5708, translation_overflow: 0.05, patch_ratio: 0.85}
+  photometric: {enabled: true, brightness: 0.15, contrast: [0.3, 1.8], noise_std: 0.06, speckle: 0.0035, shading_ellipses: 20, motion_blur: 3}
+
+model:
+  width: 0.125
+  descriptor_dim: 16
+
+pretrain:
+  train: {seed: 0, epochs: 2, batch_size: 2, lr: 0.001, device: cpu, amp: none, channels_last: true, workers: 0, processes: 1, patience: 0, val_batches: 0}
+  descriptor_loss: {lambda_p: 250.0, margin_p: 1.0, margin_n: 0.2, threshold: 4.0}
+  detector_weights: {keypoint: 0.984615384615, dustbin: 0.015384615385}
+  variants:
+    multipoint: {weighted_detector: false}
+    multipoint_w: {weighted_detector: true}

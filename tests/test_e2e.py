@@ -10,10 +10,12 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 import yaml
 
 from xspec.data.hdf5 import check_image_file, read_attrs
 from xspec.data.split import read_split
+from xspec.model.io import load_model
 
 from .conftest import ROOT
 
@@ -28,7 +30,7 @@ def _run(cmd: list[str], cwd: Path) -> str:
 
 
 def _copy_project(dest: Path) -> Path:
-    """The project's files as a fresh clone has them (tracked and not ignored), in a new git repo."""
+    """The project as a fresh clone has it (tracked and not ignored files), in a new git repo."""
     files = subprocess.run(
         ["git", "ls-files", "-co", "--exclude-standard"],
         cwd=ROOT,
@@ -44,6 +46,11 @@ def _copy_project(dest: Path) -> Path:
     for path in (dest / "reports").glob("**/*.png"):
         path.unlink()  # the committed default-run figures must be regenerated, not reused
     _run(["git", "init", "-q"], dest)
+    _run(["git", "add", "-A"], dest)  # a clone has history; dvclive reads the HEAD revision
+    _run(
+        ["git", "-c", "user.name=ci", "-c", "user.email=ci@localhost", "commit", "-qm", "copy"],
+        dest,
+    )
     return dest
 
 
@@ -67,6 +74,18 @@ def test_repro_writes_the_data_and_split(project: Path) -> None:
     train_flights = {a["flight"] for a in read_attrs(project / split.train.images).values()}
     assert test_flights and train_flights and not test_flights & train_flights
     assert (project / "reports/figures/dataset_examples.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("variant", ["multipoint", "multipoint_w"])
+def test_repro_pretrains_both_networks(project: Path, variant: str) -> None:
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    model = load_model(project / f"models/pretrain/{variant}.pt")
+    assert model.config["width"] == params["model"]["width"]
+    metrics = json.loads((project / f"dvclive/pretrain/{variant}/metrics.json").read_text())
+    assert metrics["epoch"] == params["pretrain"]["train"]["epochs"]
+    assert {"total", "detector", "descriptor", "label_recall"} <= set(metrics["val"])
+    ckpt = torch.load(project / f"models/pretrain/{variant}.ckpt", weights_only=False)
+    assert ckpt["state"]["finished"]
 
 
 def test_repro_is_up_to_date_and_params_rerun_only_dependents(project: Path) -> None:
@@ -93,8 +112,8 @@ def test_real_data_source_generates_nothing(project: Path, write_dataset, tmp_pa
     }
     real = _copy_project(tmp_path / "real")
     (real / "params.yaml").write_text(yaml.safe_dump(params))
-    _run(["dvc", "repro"], real)
-    assert [p.name for p in (real / "data/synthetic").iterdir()] == ["NOT_GENERATED.txt"]
+    _run(["dvc", "repro", "split"], real)
+    assert not list((real / "data").glob("**/*.hdf5"))  # split no longer needs synthesize
     split = read_split(real / "data/split.json")
     assert split.source == "multipoint" and split.train.images == str(train[0])
     assert len(split.train.keys) + len(split.val.keys) == 6 and len(split.test.keys) == 2

@@ -111,12 +111,123 @@ class SplitParams(Section):
     example_pairs: PositiveInt = 4  # rows of reports/figures/dataset_examples.png
 
 
+class HomographyParams(Section):
+    """Homographic augmentation of training pairs (MultiPoint's parameters)."""
+
+    perspective: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.2
+    scaling: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.2
+    rotation: Annotated[float, Field(ge=0.0, le=3.1416)] = 1.5708  # radians, +-pi/2
+    translation_overflow: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.05
+    patch_ratio: Annotated[float, Field(gt=0.0, le=1.0)] = 0.85
+
+
+class PhotometricParams(Section):
+    """Photometric augmentation of both images of a training pair, ops in random order."""
+
+    enabled: bool = True
+    brightness: Annotated[float, Field(ge=0.0, le=1.0)] = 0.15
+    contrast: tuple[Annotated[float, Field(gt=0.0)], Annotated[float, Field(gt=0.0)]] = (0.3, 1.8)
+    noise_std: Annotated[float, Field(ge=0.0, le=1.0)] = 0.06
+    speckle: Probability = 0.0035
+    shading_ellipses: NonNegativeInt = 20
+    motion_blur: NonNegativeInt = 3
+
+    @model_validator(mode="after")
+    def _ordered(self) -> PhotometricParams:
+        if self.contrast[0] > self.contrast[1]:
+            raise ValueError(f"contrast = {list(self.contrast)}: expected [low, high]")
+        return self
+
+
+class AugmentParams(Section):
+    """Training pairs: a crop shared by both spectra, one image warped, a random spectrum swap."""
+
+    crop: tuple[PositiveInt, PositiveInt] = (240, 320)
+    swap_spectra: bool = True
+    homography: HomographyParams = HomographyParams()
+    photometric: PhotometricParams = PhotometricParams()
+
+    @model_validator(mode="after")
+    def _cells(self) -> AugmentParams:
+        if self.crop[0] % 8 or self.crop[1] % 8:
+            raise ValueError(f"crop = {list(self.crop)}: both sides must be multiples of 8")
+        return self
+
+
+class ModelParams(Section):
+    """The MultiPoint network; width 1 is the paper's, smaller widths make CPU runs feasible."""
+
+    width: Annotated[float, Field(gt=0.0, le=4.0)] = 1.0
+    descriptor_dim: PositiveInt = 64
+
+
+class TrainParams(Section):
+    """One training run: the loop shared by pretraining and fine-tuning."""
+
+    seed: Seed = 0
+    epochs: PositiveInt = 1
+    batch_size: PositiveInt = 32
+    lr: Annotated[float, Field(gt=0.0, lt=1.0)] = 1e-4
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    amp: Literal["none", "bf16", "fp16"] = "none"
+    channels_last: bool = True
+    workers: NonNegativeInt = 0  # DataLoader worker processes
+    processes: PositiveInt = 1  # > 1: torch DDP through torchrun
+    patience: NonNegativeInt = 0  # early stopping after this many epochs without progress; 0: off
+    val_batches: NonNegativeInt = 0  # cap on validation batches per epoch; 0: all
+
+    @model_validator(mode="after")
+    def _batch_splits(self) -> TrainParams:
+        if self.batch_size % self.processes:
+            raise ValueError(
+                f"batch_size = {self.batch_size} must be a multiple of processes = "
+                f"{self.processes} (each process takes an equal share of the global batch)"
+            )
+        return self
+
+
+class DescriptorLossParams(Section):
+    """MultiPoint's descriptor hinge loss."""
+
+    lambda_p: Annotated[float, Field(gt=0.0)] = 250.0
+    margin_p: Annotated[float, Field(gt=0.0)] = 1.0
+    margin_n: Annotated[float, Field(ge=0.0)] = 0.2
+    threshold: Annotated[float, Field(gt=0.0)] = 4.0  # px, cell-centre correspondence
+
+
+class DetectorWeights(Section):
+    """Class weights rho of the weighted detector loss (MultiPoint-W and all fine-tuning)."""
+
+    keypoint: Annotated[float, Field(gt=0.0)] = 64 / 65
+    dustbin: Annotated[float, Field(gt=0.0)] = 1 / 65
+
+
+class PretrainVariant(Section):
+    """One pretraining: MultiPoint (unweighted detector loss) or MultiPoint-W (weighted)."""
+
+    weighted_detector: bool
+    descriptor: Annotated[float, Field(ge=0.0)] = 1.0  # lambda_D
+    detector: Annotated[float, Field(ge=0.0)] = 1.0  # lambda_K
+
+
+class PretrainParams(Section):
+    """Pretraining of MultiPoint and MultiPoint-W from scratch (stages pretrain@<variant>)."""
+
+    train: TrainParams
+    descriptor_loss: DescriptorLossParams = DescriptorLossParams()
+    detector_weights: DetectorWeights = DetectorWeights()
+    variants: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], PretrainVariant]
+
+
 class Params(Section):
     """The whole ``params.yaml``."""
 
     data: DataParams = DataParams()
     synthesize: SynthesizeParams
     split: SplitParams = SplitParams()
+    augment: AugmentParams = AugmentParams()
+    model: ModelParams = ModelParams()
+    pretrain: PretrainParams
 
 
 # PyYAML follows YAML 1.1, where `1e-05` (no dot, as `dvc exp run -S` writes it) is a string.

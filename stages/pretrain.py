@@ -1,0 +1,58 @@
+"""DVC stage `pretrain@<variant>`: train MultiPoint (or MultiPoint-W) from scratch, resumably.
+
+With `pretrain.train.processes > 1` the script relaunches itself under torchrun (DDP).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+from xspec.errors import UserError, reports_user_errors
+from xspec.params import load_params
+
+
+def _relaunch_under_torchrun(processes: int, argv: list[str]) -> int:
+    from torch.distributed.run import main as torchrun
+
+    torchrun(["--standalone", f"--nproc-per-node={processes}", __file__, *argv])
+    return 0
+
+
+@reports_user_errors
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--params", default="params.yaml")
+    parser.add_argument("--variant", required=True)
+    parser.add_argument("--split", required=True, help="the split manifest (JSON)")
+    parser.add_argument("--checkpoint", required=True, help="resumable checkpoint (persisted)")
+    parser.add_argument("--out", required=True, help="the trained network's weights")
+    parser.add_argument("--live", required=True, help="dvclive folder")
+    args = parser.parse_args(argv)
+    params = load_params(args.params)
+    if args.variant not in params.pretrain.variants:
+        raise UserError(
+            f"{args.params}: pretrain.variants has no {args.variant!r} "
+            f"(has {sorted(params.pretrain.variants)})"
+        )
+    processes = params.pretrain.train.processes
+    if processes > 1 and "WORLD_SIZE" not in os.environ:
+        return _relaunch_under_torchrun(processes, argv)
+
+    from xspec.data.split import read_split
+    from xspec.model.io import save_weights
+    from xspec.pretrain import pretrain
+
+    split = read_split(args.split)
+    model, result = pretrain(params, args.variant, split, Path(args.checkpoint), Path(args.live))
+    if int(os.environ.get("RANK", "0")) == 0:
+        save_weights(args.out, model.cpu())
+        print(f"pretrain@{args.variant}: {result.epochs} epochs, {result.steps} steps: {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,190 @@
+"""The training loop: learning, resuming after a real kill, DDP agreement, early stopping."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from xspec.data.split import read_split
+from xspec.model.io import load_model
+from xspec.model.network import MultiPoint
+from xspec.params import load_params, read_yaml
+from xspec.pretrain import PretrainLoss, pretrain, training_pairs
+from xspec.train import EpochSampler
+
+from .conftest import ROOT
+
+
+def _params_file(small_study: dict, tmp_path: Path, **train: object) -> Path:
+    raw = read_yaml(small_study["params"])
+    raw["pretrain"]["train"].update(train)
+    path = tmp_path / "params.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    return path
+
+
+def _stage_cmd(params: Path, run_dir: Path, variant: str = "multipoint_w") -> list[str]:
+    split = Path(str(params.parent / "split.json"))
+    return [
+        sys.executable, str(ROOT / "stages/pretrain.py"), "--params", str(params),
+        "--variant", variant, "--split", str(split),
+        "--checkpoint", str(run_dir / "model.ckpt"), "--out", str(run_dir / "model.pt"),
+        "--live", str(run_dir / "live"),
+    ]  # fmt: skip
+
+
+def _run_stage(params: Path, run_dir: Path, **kw) -> subprocess.CompletedProcess:
+    out = subprocess.run(
+        _stage_cmd(params, run_dir), cwd=run_dir, capture_output=True, text=True, check=False, **kw
+    )
+    assert out.returncode == 0, out.stdout + out.stderr
+    return out
+
+
+def _weights(path: Path) -> dict[str, torch.Tensor]:
+    return load_model(path).state_dict()
+
+
+@pytest.fixture
+def study_copy(small_study: dict, tmp_path: Path) -> dict:
+    """The small study's split manifest beside a params file we may change."""
+    (tmp_path / "split.json").write_text(small_study["split"].read_text())
+    return small_study
+
+
+class TestEpochSampler:
+    def test_ranks_partition_the_global_batches(self) -> None:
+        single = list(EpochSampler(12, seed=3))
+        ranks = [list(EpochSampler(12, seed=3, rank=r, world=2)) for r in range(2)]
+        for step in range(3):  # global batch 4 = 2 per rank
+            merged = ranks[0][2 * step : 2 * step + 2] + ranks[1][2 * step : 2 * step + 2]
+            assert sorted(merged) == sorted(single[4 * step : 4 * step + 4])
+
+    def test_epochs_differ_and_repeat(self) -> None:
+        s = EpochSampler(20, seed=1)
+        first = list(s)
+        s.set_epoch(1)
+        assert list(s) != first
+        s.set_epoch(0)
+        assert list(s) == first
+
+
+def test_tiny_training_lowers_the_loss(small_study: dict, tmp_path: Path, monkeypatch) -> None:
+    monkeypatch.chdir(tmp_path)
+    raw = read_yaml(small_study["params"])
+    raw["pretrain"]["train"].update(epochs=5, batch_size=2, lr=2e-2)
+    path = tmp_path / "p.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    params = load_params(path)
+    split = read_split(small_study["split"])
+    batch = next(iter(torch.utils.data.DataLoader(
+        training_pairs(split.train, params.augment, 99), batch_size=4
+    )))  # fmt: skip
+    loss = PretrainLoss(params, "multipoint")
+    torch.manual_seed(params.pretrain.train.seed)
+    untrained = MultiPoint(params.model.width, params.model.descriptor_dim)
+    with torch.no_grad():
+        before = loss(untrained, batch)
+    model, result = pretrain(params, "multipoint", split, tmp_path / "c.ckpt", tmp_path / "live")
+    model.train()
+    with torch.no_grad():
+        after = loss(model, batch)
+    batches = len(split.train.keys) // 2
+    assert result.epochs == 5 and result.steps == 5 * batches
+    assert after["total"] < 0.9 * before["total"]
+    assert after["detector"] < before["detector"]
+    assert (tmp_path / "live/metrics.json").is_file()
+    tsv = tmp_path / "live/plots/metrics/train/total.tsv"
+    assert len(tsv.read_text().splitlines()) == 1 + result.steps
+
+
+def test_killed_training_resumes_to_the_same_weights(study_copy: dict, tmp_path: Path) -> None:
+    params = _params_file(study_copy, tmp_path, epochs=6, batch_size=2)
+    straight, killed = tmp_path / "straight", tmp_path / "killed"
+    straight.mkdir(), killed.mkdir()
+    _run_stage(params, straight)
+
+    proc = subprocess.Popen(
+        _stage_cmd(params, killed), cwd=killed, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE
+    )
+    ckpt, epoch, deadline = killed / "model.ckpt", 0, time.monotonic() + 120
+    while epoch < 2 and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+        if ckpt.is_file():
+            epoch = torch.load(ckpt, weights_only=False)["state"]["epoch"]
+    assert proc.poll() is None, "training finished before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL and not (killed / "model.pt").exists()
+    assert 2 <= epoch < 6
+
+    resumed = _run_stage(params, killed)
+    assert f"resuming {ckpt} after epoch" in resumed.stdout
+    a, b = _weights(straight / "model.pt"), _weights(killed / "model.pt")
+    assert a.keys() == b.keys()
+    for name in a:
+        assert torch.equal(a[name], b[name]), name
+    steps = (killed / "live/plots/metrics/train/total.tsv").read_text().splitlines()[1:]
+    batches = len(read_split(killed.parent / "split.json").train.keys) // 2
+    assert [int(s.split("\t")[0]) for s in steps] == list(range(6 * batches))
+
+
+def _ddp_worker(rank: int, world: int, init: str, params_path: str, split_path: str, out: str):
+    """One DDP process: its share of the global batch, gradients averaged by DDP (gloo)."""
+    import torch.distributed as dist
+
+    dist.init_process_group("gloo", init_method=init, rank=rank, world_size=world)
+    grads = _gradients(params_path, split_path, rank, world)
+    if rank == 0:
+        torch.save(grads, out)
+    dist.destroy_process_group()
+
+
+def _gradients(params_path: str, split_path: str, rank: int = 0, world: int = 1) -> dict:
+    """Gradients of the pretraining loss on global batch 0 (size 4), BatchNorm in eval mode so
+    that per-process batch statistics do not enter the comparison."""
+    params = load_params(params_path)
+    dataset = training_pairs(read_split(split_path).train, params.augment, 0)
+    indices = list(EpochSampler(len(dataset), seed=0, rank=rank, world=world))[: 4 // world]
+    batch = torch.utils.data.default_collate([dataset[i] for i in indices])
+    torch.manual_seed(0)
+    model = MultiPoint(params.model.width, params.model.descriptor_dim).eval()
+    net = torch.nn.parallel.DistributedDataParallel(model) if world > 1 else model
+    PretrainLoss(params, "multipoint_w")(net, batch)["total"].backward()
+    return {n: p.grad.clone() for n, p in model.named_parameters()}
+
+
+def test_ddp_gradients_agree_with_one_process(study_copy: dict, tmp_path: Path) -> None:
+    """2 CPU processes (gloo) on the two halves of a global batch give the single-process
+    gradient of the whole batch, up to the per-half normalisation of the masked means."""
+    import torch.multiprocessing as mp
+
+    args = (str(study_copy["params"]), str(study_copy["split"]))
+    out = tmp_path / "ddp_grads.pt"
+    init = f"file://{tmp_path / 'rendezvous'}"
+    mp.spawn(_ddp_worker, args=(2, init, *args, str(out)), nprocs=2, join=True)
+    ddp, single = torch.load(out), _gradients(*args)
+    flat_ddp = torch.cat([g.flatten() for g in ddp.values()])
+    flat_single = torch.cat([g.flatten() for g in single.values()])
+    assert flat_single.norm() > 0
+    assert torch.nn.functional.cosine_similarity(flat_ddp, flat_single, dim=0) > 0.99
+    assert (flat_ddp - flat_single).norm() < 0.1 * flat_single.norm()
+
+
+def test_ddp_stage_runs_two_processes(study_copy: dict, tmp_path: Path) -> None:
+    """`processes: 2` relaunches the stage under torchrun; rank 0 writes the weights."""
+    params = _params_file(study_copy, tmp_path, epochs=1, batch_size=4, processes=2)
+    out = _run_stage(params, tmp_path, timeout=300)
+    assert "DDP: 2 processes (gloo)" in out.stdout
+    steps = (tmp_path / "live/plots/metrics/train/total.tsv").read_text().splitlines()[1:]
+    n_train = len(read_split(tmp_path / "split.json").train.keys)
+    assert len(steps) == n_train // 4  # global batches of 4, split 2 + 2
+    assert all(torch.isfinite(w).all() for w in _weights(tmp_path / "model.pt").values())

@@ -1,0 +1,56 @@
+"""Metrics of detections, matches and registrations.
+
+Shapes: B batch, H x W pixels, Hc x Wc cells of 8x8 pixels.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from xspec.model.network import CELL, DUSTBIN
+
+
+def nms_peaks(heatmap: Tensor, radius: int = 4) -> Tensor:
+    """Local maxima of a heatmap in a (2r+1)^2 window: (B, H, W) -> (B, H, W) bool."""
+    pooled = F.max_pool2d(heatmap[:, None], 2 * radius + 1, stride=1, padding=radius)[:, 0]
+    return (heatmap == pooled) & (heatmap > 0)
+
+
+def label_pixels(labels: Tensor) -> list[Tensor]:
+    """Cell labels (B, Hc, Wc) in [0, 64] -> per image (N, 2) float (x, y) keypoint pixels."""
+    out = []
+    for lab in labels:
+        rows, cols = torch.nonzero(lab != DUSTBIN, as_tuple=True)
+        k = lab[rows, cols]
+        out.append(torch.stack([cols * CELL + k % CELL, rows * CELL + k // CELL], -1).float())
+    return out
+
+
+def label_recall(heatmap: Tensor, labels: Tensor, radius: float = 3.0, nms: int = 4) -> float:
+    """Share of labelled keypoints with a detection within ``radius`` pixels.
+
+    Detections are the top-N NMS peaks of each heatmap, N the image's number of labels, so the
+    score needs no detection threshold and an untrained network scores near chance.
+
+    Args:
+        heatmap: (B, H, W) keypoint probabilities.
+        labels: (B, H/8, W/8) int64 cell labels (64 = no keypoint).
+    Returns:
+        recall over all labels of the batch (0 if there are none).
+    """
+    peaks = nms_peaks(heatmap.float(), nms)
+    hits, total = 0, 0
+    for heat, peak, points in zip(heatmap, peaks, label_pixels(labels), strict=True):
+        if len(points) == 0:
+            continue
+        scores = torch.where(peak, heat.float(), torch.zeros_like(heat, dtype=torch.float32))
+        top = torch.topk(scores.flatten(), min(len(points), int(peak.sum()))).indices
+        width = heat.shape[1]
+        detections = torch.stack([top % width, top // width], -1).float()
+        if len(detections):
+            nearest = torch.cdist(points, detections).min(dim=1).values
+            hits += int((nearest <= radius).sum())
+        total += len(points)
+    return hits / total if total else 0.0

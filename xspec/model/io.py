@@ -1,0 +1,80 @@
+"""Model checkpoints: {"config", "state_dict"} written atomically with ``torch.save``.
+
+:func:`load_model` also reads a training checkpoint {"config", "model", "optimizer", ...}, whose
+"model" is the network's state dict.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from xspec.errors import UserError
+from xspec.model.network import MultiPoint
+
+
+class CheckpointError(UserError, ValueError):
+    """A file that is missing or is not a MultiPoint checkpoint; names the file."""
+
+
+def save_weights(path: str | Path, model: MultiPoint) -> None:
+    """Write {"config": model.config, "state_dict": ...} to ``path`` via a temp file + os.replace,
+    so a reader never sees a half-written file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save({"config": dict(model.config), "state_dict": state}, f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_model(path: str | Path, map_location: Any = "cpu") -> MultiPoint:
+    """Rebuild the MultiPoint saved at ``path`` (weights or training checkpoint), in eval mode.
+
+    Raises:
+        CheckpointError (a ValueError): the file is missing, unreadable or not a checkpoint.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"model checkpoint {path} does not exist")
+    try:
+        checkpoint = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:
+        raise CheckpointError(f"{path} is not a readable torch checkpoint: {err}") from err
+    model = model_from_checkpoint(checkpoint, name=str(path))
+    if isinstance(map_location, (str, torch.device)):
+        model = model.to(map_location)
+    return model
+
+
+def model_from_checkpoint(checkpoint: Mapping[str, Any], name: str = "checkpoint") -> MultiPoint:
+    """MultiPoint in eval mode from a loaded {"config", "state_dict" | "model"} mapping.
+
+    Keys of "config" other than MultiPoint's arguments are ignored; ``name`` goes in errors.
+    """
+    if not isinstance(checkpoint, Mapping) or "config" not in checkpoint:
+        raise CheckpointError(f"{name} is not a MultiPoint checkpoint (no 'config')")
+    state = checkpoint.get("state_dict", checkpoint.get("model"))
+    config = checkpoint["config"]
+    if not isinstance(state, Mapping) or not isinstance(config, Mapping):
+        raise CheckpointError(
+            f"{name} is not a MultiPoint checkpoint (need a 'config' mapping and a "
+            "'state_dict' or 'model' state dict)"
+        )
+    kwargs = {k: config[k] for k in ("width", "descriptor_dim") if k in config}
+    try:
+        model = MultiPoint(**kwargs)
+        model.load_state_dict(state)
+    except (RuntimeError, ValueError, TypeError) as err:
+        raise CheckpointError(f"{name} does not match MultiPoint({kwargs}): {err}") from err
+    return model.eval()

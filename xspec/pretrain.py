@@ -1,0 +1,128 @@
+"""Pretraining MultiPoint and MultiPoint-W: detector and descriptor losses on training pairs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from xspec.data.augment import PhotometricConfig
+from xspec.data.dataset import PairConfig, TrainingPairs
+from xspec.data.homography import HomographyConfig
+from xspec.data.split import Split, Subset
+from xspec.losses import descriptor_loss, detector_loss, keypoint_class_weights, valid_cells
+from xspec.metrics import label_recall
+from xspec.model.network import MultiPoint, logits_to_heatmap
+from xspec.params import AugmentParams, Params
+from xspec.train import Batch, FitResult, fit
+
+
+def pair_config(augment: AugmentParams) -> PairConfig:
+    """The training-pair settings of params.yaml `augment`, as the dataset takes them."""
+    photometric = augment.photometric.model_dump()
+    photometric["contrast"] = tuple(photometric["contrast"])
+    return PairConfig(
+        crop=tuple(augment.crop),
+        homography=HomographyConfig(**augment.homography.model_dump()),
+        photometric=PhotometricConfig(**photometric),
+        swap_spectra=augment.swap_spectra,
+    )
+
+
+def training_pairs(subset: Subset, augment: AugmentParams, seed: int) -> TrainingPairs:
+    if subset.labels is None:
+        raise ValueError(f"{subset.images}: training pairs need a label file")
+    return TrainingPairs(subset.images, subset.labels, subset.keys, pair_config(augment), seed)
+
+
+def forward_pair(model: nn.Module, batch: Batch) -> dict[str, Tensor]:
+    """One forward pass over source and target images together: (2B, ...) split in halves."""
+    images = torch.cat([batch["source"], batch["target"]]).contiguous(
+        memory_format=torch.channels_last
+    )
+    out = model(images)
+    b = batch["source"].shape[0]
+    return {
+        "logits_s": out["logits"][:b],
+        "logits_t": out["logits"][b:],
+        "desc_s": out["descriptors"][:b],
+        "desc_t": out["descriptors"][b:],
+    }
+
+
+class PretrainLoss:
+    """lambda_K L_K + lambda_D L_D of one pretraining variant, as a picklable callable."""
+
+    def __init__(self, params: Params, variant: str) -> None:
+        self.variant = params.pretrain.variants[variant]
+        weights = params.pretrain.detector_weights
+        self.class_weights = (
+            keypoint_class_weights(weights.keypoint, weights.dustbin)
+            if self.variant.weighted_detector
+            else None
+        )
+        self.desc = params.pretrain.descriptor_loss
+
+    def __call__(self, model: nn.Module, batch: Batch) -> dict[str, Tensor]:
+        out = forward_pair(model, batch)
+        valid_s = valid_cells(batch["source_valid"])
+        valid_t = valid_cells(batch["target_valid"])
+        det = detector_loss(
+            torch.cat([out["logits_s"], out["logits_t"]]),
+            torch.cat([batch["source_labels"], batch["target_labels"]]),
+            torch.cat([valid_s, valid_t]),
+            self.class_weights,
+        )
+        desc = descriptor_loss(
+            out["desc_s"],
+            out["desc_t"],
+            batch["homography"].float(),
+            valid_s,
+            valid_t,
+            self.desc.lambda_p,
+            self.desc.margin_p,
+            self.desc.margin_n,
+            self.desc.threshold,
+        )
+        total = self.variant.detector * det + self.variant.descriptor * desc
+        return {"total": total, "detector": det.detach(), "descriptor": desc.detach()}
+
+
+def detection_metrics(model: nn.Module, batch: Batch) -> dict[str, float]:
+    """Label recall of the source images' detections (top-N peaks within 3 px of a label)."""
+    out = forward_pair(model, batch)
+    return {
+        "label_recall": label_recall(logits_to_heatmap(out["logits_s"]), batch["source_labels"])
+    }
+
+
+def pretrain(
+    params: Params, variant: str, split: Split, checkpoint: Path, live_dir: Path
+) -> tuple[MultiPoint, FitResult]:
+    """Train one pretraining variant from scratch (or resume it) and return the network."""
+    cfg = params.pretrain.train
+    torch.manual_seed(cfg.seed)
+    model = MultiPoint(params.model.width, params.model.descriptor_dim)
+    run_config = {
+        "stage": f"pretrain@{variant}",
+        "model": params.model.model_dump(),
+        "augment": params.augment.model_dump(),
+        "pretrain": params.pretrain.model_dump(exclude={"variants"}),
+        "variant": params.pretrain.variants[variant].model_dump(),
+        "train_keys": split.train.keys,
+        "val_keys": split.val.keys,
+    }
+    result = fit(
+        model,
+        PretrainLoss(params, variant),
+        training_pairs(split.train, params.augment, cfg.seed),
+        training_pairs(split.val, params.augment, cfg.seed + 1),
+        cfg,
+        checkpoint,
+        live_dir,
+        run_config,
+        model.config,
+        metric_fn=detection_metrics,
+    )
+    return model, result
