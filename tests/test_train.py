@@ -18,7 +18,7 @@ from xspec.model.io import load_model
 from xspec.model.network import MultiPoint
 from xspec.params import load_params, read_yaml
 from xspec.pretrain import PretrainLoss, pretrain, training_pairs
-from xspec.train import EpochSampler
+from xspec.train import EpochSampler, fit
 
 from .conftest import ROOT
 
@@ -188,3 +188,31 @@ def test_ddp_stage_runs_two_processes(study_copy: dict, tmp_path: Path) -> None:
     n_train = len(read_split(tmp_path / "split.json").train.keys)
     assert len(steps) == n_train // 4  # global batches of 4, split 2 + 2
     assert all(torch.isfinite(w).all() for w in _weights(tmp_path / "model.pt").values())
+
+
+def test_early_stopping_after_patience(small_study: dict, tmp_path: Path, monkeypatch) -> None:
+    """A monitored metric that never improves stops the run `patience` epochs after its best."""
+    monkeypatch.chdir(tmp_path)
+    raw = read_yaml(small_study["params"])
+    raw["pretrain"]["train"].update(epochs=10, patience=2)
+    path = tmp_path / "p.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    params = load_params(path)
+    split = read_split(small_study["split"])
+    model = MultiPoint(params.model.width, params.model.descriptor_dim)
+    result = fit(
+        model,
+        PretrainLoss(params, "multipoint"),
+        training_pairs(split.train, params.augment, 0),
+        training_pairs(split.val, params.augment, 1),
+        params.pretrain.train,
+        tmp_path / "c.ckpt",
+        tmp_path / "live",
+        run_config={"test": "early stop"},
+        model_config=model.config,
+        metric_fn=lambda m, b: {"flat": 1.0},
+        monitor=("val/flat", "max"),
+    )
+    assert result.stopped_early and result.epochs == 3  # best at epoch 1, then 2 without progress
+    ckpt = torch.load(tmp_path / "c.ckpt", weights_only=False)
+    assert ckpt["state"]["finished"] and ckpt["state"]["epoch"] == 3
