@@ -64,8 +64,7 @@ stages:
         - model
         - augment
         - pretrain.train
-        - pretrain.descriptor_loss
-        - pretrain.detector_weights
+        - loss
         - pretrain.variants.${key}
       outs:
         - models/pretrain/${key}.pt

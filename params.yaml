@@ -59,6 +59,17 @@ model:
   width: 0.25               # paper: 1.0 (a CPU-sized network; width 1 for GPU runs)
   descriptor_dim: 64
 
+# Loss settings shared by pretraining and fine-tuning (the paper's and MultiPoint's values).
+loss:
+  descriptor:
+    lambda_p: 250.0
+    margin_p: 1.0
+    margin_n: 0.2
+    threshold: 4.0          # px
+  detector_weights:         # rho of the weighted detector loss: 64/65 keypoint, 1/65 dustbin
+    keypoint: 0.984615384615
+    dustbin: 0.015384615385
+
 # Pretraining from scratch (stages pretrain@multipoint and pretrain@multipoint_w).
 pretrain:
   train:
@@ -73,14 +84,6 @@ pretrain:
     processes: 1            # > 1: DDP through torchrun
     patience: 0             # early stopping on validation loss; 0: off
     val_batches: 0
-  descriptor_loss:
-    lambda_p: 250.0
-    margin_p: 1.0
-    margin_n: 0.2
-    threshold: 4.0          # px
-  detector_weights:         # rho of the weighted detector loss: 64/65 keypoint, 1/65 dustbin
-    keypoint: 0.984615384615
-    dustbin: 0.015384615385
   variants:
     multipoint: {weighted_detector: false, descriptor: 1.0, detector: 1.0}
     multipoint_w: {weighted_detector: true, descriptor: 1.0, detector: 1.0}

@@ -31,10 +31,12 @@ model:
   width: 0.125
   descriptor_dim: 16
 
+loss:
+  descriptor: {lambda_p: 250.0, margin_p: 1.0, margin_n: 0.2, threshold: 4.0}
+  detector_weights: {keypoint: 0.984615384615, dustbin: 0.015384615385}
+
 pretrain:
   train: {seed: 0, epochs: 2, batch_size: 2, lr: 0.001, device: cpu, amp: none, channels_last: true, workers: 0, processes: 1, patience: 0, val_batches: 0}
-  descriptor_loss: {lambda_p: 250.0, margin_p: 1.0, margin_n: 0.2, threshold: 4.0}
-  detector_weights: {keypoint: 0.984615384615, dustbin: 0.015384615385}
   variants:
     multipoint: {weighted_detector: false}
     multipoint_w: {weighted_detector: true}

@@ -200,6 +200,7 @@ def test_early_stopping_after_patience(small_study: dict, tmp_path: Path, monkey
     params = load_params(path)
     split = read_split(small_study["split"])
     model = MultiPoint(params.model.width, params.model.descriptor_dim)
+    initial = {k: v.clone() for k, v in model.state_dict().items()}
     result = fit(
         model,
         PretrainLoss(params, "multipoint"),
@@ -212,7 +213,12 @@ def test_early_stopping_after_patience(small_study: dict, tmp_path: Path, monkey
         model_config=model.config,
         metric_fn=lambda m, b: {"flat": 1.0},
         monitor=("val/flat", "max"),
+        best=tmp_path / "best.pt",
     )
-    assert result.stopped_early and result.epochs == 3  # best at epoch 1, then 2 without progress
+    # best at epoch 0 (the network before training), then 2 epochs without progress
+    assert result.stopped_early and result.epochs == 2
     ckpt = torch.load(tmp_path / "c.ckpt", weights_only=False)
-    assert ckpt["state"]["finished"] and ckpt["state"]["epoch"] == 3
+    assert ckpt["state"]["finished"] and ckpt["state"]["epoch"] == 2
+    kept = _weights(tmp_path / "best.pt")
+    assert all(torch.equal(kept[k], initial[k]) for k in initial)
+    assert not all(torch.equal(v, initial[k]) for k, v in model.state_dict().items())

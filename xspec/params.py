@@ -210,12 +210,17 @@ class PretrainVariant(Section):
     detector: Annotated[float, Field(ge=0.0)] = 1.0  # lambda_K
 
 
+class LossParams(Section):
+    """Settings of the losses shared by pretraining and fine-tuning (the paper's values)."""
+
+    descriptor: DescriptorLossParams = DescriptorLossParams()
+    detector_weights: DetectorWeights = DetectorWeights()
+
+
 class PretrainParams(Section):
     """Pretraining of MultiPoint and MultiPoint-W from scratch (stages pretrain@<variant>)."""
 
     train: TrainParams
-    descriptor_loss: DescriptorLossParams = DescriptorLossParams()
-    detector_weights: DetectorWeights = DetectorWeights()
     variants: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], PretrainVariant]
 
 
@@ -227,6 +232,7 @@ class Params(Section):
     split: SplitParams = SplitParams()
     augment: AugmentParams = AugmentParams()
     model: ModelParams = ModelParams()
+    loss: LossParams = LossParams()
     pretrain: PretrainParams
 
 

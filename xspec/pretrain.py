@@ -56,13 +56,13 @@ class PretrainLoss:
 
     def __init__(self, params: Params, variant: str) -> None:
         self.variant = params.pretrain.variants[variant]
-        weights = params.pretrain.detector_weights
+        weights = params.loss.detector_weights
         self.class_weights = (
             keypoint_class_weights(weights.keypoint, weights.dustbin)
             if self.variant.weighted_detector
             else None
         )
-        self.desc = params.pretrain.descriptor_loss
+        self.desc = params.loss.descriptor
 
     def __call__(self, model: nn.Module, batch: Batch) -> dict[str, Tensor]:
         out = forward_pair(model, batch)
@@ -108,6 +108,7 @@ def pretrain(
         "stage": f"pretrain@{variant}",
         "model": params.model.model_dump(),
         "augment": params.augment.model_dump(),
+        "loss": params.loss.model_dump(),
         "pretrain": params.pretrain.model_dump(exclude={"variants"}),
         "variant": params.pretrain.variants[variant].model_dump(),
         "train_keys": split.train.keys,

@@ -28,11 +28,13 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset, Sampler
 from tqdm import tqdm
 
+from xspec.model.io import save_weights
 from xspec.params import TrainParams
 
 Batch = dict[str, Tensor]
 LossFn = Callable[[nn.Module, Batch], dict[str, Tensor]]
-MetricFn = Callable[[nn.Module, Batch], dict[str, float]]
+MetricFn = Callable[[nn.Module, Batch], dict[str, "float | Tensor"]]
+SummaryFn = Callable[[dict[str, Tensor]], dict[str, float]]
 
 
 def resolve_device(name: str) -> torch.device:
@@ -215,6 +217,8 @@ def fit(
     model_config: Mapping[str, Any],
     metric_fn: MetricFn | None = None,
     monitor: tuple[str, str] = ("val/total", "min"),
+    summarise: SummaryFn | None = None,
+    best: Path | None = None,
 ) -> FitResult:
     """Train ``model`` with Adam on ``loss_fn`` (which returns a dict with ``"total"``).
 
@@ -225,7 +229,10 @@ def fit(
         live_dir: dvclive folder.
         run_config: everything that defines this run; a checkpoint of another run is ignored.
         metric_fn: extra validation metrics per batch (averaged over the validation set).
-        monitor: (metric name, "min" | "max") for early stopping (``cfg.patience`` > 0).
+        monitor: (metric name, "min" | "max") for early stopping (``cfg.patience`` > 0) and
+            for the best weights.
+        summarise: reduces the per-pair validation metrics (see :func:`evaluate`).
+        best: where to write the weights of the best epoch by ``monitor`` (None: not kept).
     Returns:
         What was trained; the model holds the final weights (also in the checkpoint).
     """
@@ -283,10 +290,11 @@ def fit(
         # The untrained network's validation numbers: the reference every epoch is judged by.
         record = {
             "epoch": 0,
-            **evaluate(model, loss_fn, val_loader, val_set, device, cfg, metric_fn),
+            **evaluate(model, loss_fn, val_loader, val_set, device, cfg, metric_fn, summarise),
         }
         state.history.append(record)
         _log_epoch(live, record, step=0)
+        _track_best(state, record, monitor, best if ddp.main else None, model)
 
     stopped = False
     while state.epoch < cfg.epochs and not stopped:
@@ -311,20 +319,13 @@ def fit(
                     live.log_metric(f"train/{name}", float(value.detach()))
                 live.next_step()
                 bar.set_postfix(loss=f"{float(losses['total'].detach()):.4f}")
-        val = evaluate(model, loss_fn, val_loader, val_set, device, cfg, metric_fn)
+        val = evaluate(model, loss_fn, val_loader, val_set, device, cfg, metric_fn, summarise)
         if ddp.world > 1:
             dist.barrier()
         state.epoch += 1
         record = {"epoch": state.epoch, **val}
         state.history.append(record)
-        value = val.get(monitor[0], math.nan)
-        better = state.best is None or (
-            value < state.best if monitor[1] == "min" else value > state.best
-        )
-        if better:
-            state.best, state.bad_epochs = value, 0
-        else:
-            state.bad_epochs += 1
+        _track_best(state, record, monitor, best if ddp.main else None, model)
         stopped = cfg.patience > 0 and state.bad_epochs >= cfg.patience
         state.finished = state.epoch >= cfg.epochs or stopped
         _log_epoch(live, record, step=state.step - 1)
@@ -338,6 +339,23 @@ def fit(
     if ddp.world > 1:
         dist.barrier()
     return FitResult(state.epoch, state.step, state.history, stopped)
+
+
+def _track_best(
+    state: TrainState,
+    record: Mapping[str, float],
+    monitor: tuple[str, str],
+    best: Path | None,
+    model: nn.Module,
+) -> None:
+    """Update the early-stopping state; write the weights when the monitored value improves."""
+    value = record.get(monitor[0], math.nan)
+    if state.best is None or (value < state.best if monitor[1] == "min" else value > state.best):
+        state.best, state.bad_epochs = value, 0
+        if best is not None:
+            save_weights(best, _unwrap(model))
+    else:
+        state.bad_epochs += 1
 
 
 def _log_epoch(live: Any, record: Mapping[str, float], step: int) -> None:
@@ -360,25 +378,40 @@ def evaluate(
     device: torch.device,
     cfg: TrainParams,
     metric_fn: MetricFn | None = None,
+    summarise: SummaryFn | None = None,
 ) -> dict[str, float]:
-    """Mean validation losses (and metrics) over the validation set, in eval mode.
+    """Validation losses and metrics over the validation set, in eval mode.
 
-    The validation pairs are drawn with a fixed epoch (0), so every epoch sees the same pairs.
+    Losses and float metrics are averaged over batches. Metrics returned as (B,) tensors are
+    per-pair values: they are gathered over the whole set and reduced by ``summarise`` (default:
+    the mean), so e.g. a median is the median over all pairs. The validation pairs are drawn
+    with a fixed epoch (0), so every epoch sees the same pairs.
     """
     dataset.set_epoch(0)
     model.eval()
     sums: dict[str, float] = {}
+    per_pair: dict[str, list[Tensor]] = {}
     batches = 0
     for i, batch in enumerate(loader):
         if cfg.val_batches and i >= cfg.val_batches:
             break
         batch = _to(batch, device)
         with autocast(device, cfg.amp):
-            out = {k: float(v) for k, v in loss_fn(model, batch).items()}
+            out: dict[str, float | Tensor] = {k: float(v) for k, v in loss_fn(model, batch).items()}
             if metric_fn is not None:
                 out.update(metric_fn(model, batch))
         for k, v in out.items():
-            sums[k] = sums.get(k, 0.0) + v
+            if isinstance(v, Tensor) and v.ndim == 1:
+                per_pair.setdefault(k, []).append(v.detach().float().cpu())
+            else:
+                sums[k] = sums.get(k, 0.0) + float(v)
         batches += 1
     model.train()
-    return {f"val/{k}": v / max(batches, 1) for k, v in sums.items()}
+    result = {f"val/{k}": v / max(batches, 1) for k, v in sums.items()}
+    gathered = {k: torch.cat(v) for k, v in per_pair.items()}
+    if gathered:
+        summary = (
+            summarise(gathered) if summarise else {k: float(v.mean()) for k, v in gathered.items()}
+        )
+        result.update({f"val/{k}": v for k, v in summary.items()})
+    return result
