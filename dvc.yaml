@@ -78,3 +78,52 @@ stages:
         - dvclive/pretrain/${key}/plots/metrics:
             cache: false
             x: step
+
+  finetune:
+    foreach: ${finetune.variants}
+    do:
+      cmd: >-
+        python stages/finetune.py --params params.yaml --variant ${key}
+        --init models/pretrain/${item.init}.pt --split data/split.json
+        --checkpoint models/finetune/${key}.ckpt --out models/finetune/${key}.pt
+        --live dvclive/finetune/${key} --metrics metrics/finetune/${key}.json
+      deps:
+        - stages/finetune.py
+        - xspec/finetune.py
+        - xspec/pretrain.py
+        - xspec/train.py
+        - xspec/losses.py
+        - xspec/metrics.py
+        - xspec/registration
+        - xspec/model/network.py
+        - xspec/model/io.py
+        - xspec/data/dataset.py
+        - xspec/data/homography.py
+        - xspec/data/augment.py
+        - xspec/data/hdf5.py
+        - xspec/params.py
+        - data/split.json
+        - models/pretrain/${item.init}.pt
+        - ${data.train_images}
+        - ${data.train_labels}
+      params:
+        - augment
+        - loss
+        - finetune.train
+        - finetune.pipeline
+        - finetune.validation
+        - finetune.variants.${key}
+      outs:
+        - models/finetune/${key}.pt
+        - models/finetune/${key}.ckpt:
+            persist: true
+            cache: false
+      metrics:
+        - metrics/finetune/${key}.json:
+            cache: false
+        - dvclive/finetune/${key}/metrics.json:
+            cache: false
+      plots:
+        - dvclive/finetune/${key}/plots/metrics:
+            cache: false
+            x: step

@@ -87,3 +87,36 @@ pretrain:
   variants:
     multipoint: {weighted_detector: false, descriptor: 1.0, detector: 1.0}
     multipoint_w: {weighted_detector: true, descriptor: 1.0, detector: 1.0}
+
+# Task-oriented fine-tuning (stages finetune@<variant>), every variant with the same loop and
+# epochs. Paper: Adam lr 1e-5, batch 32, 1000 epochs, early stopping on validation registration
+# (it never triggered). lambda weights: the paper's model uses transfer = descriptor = detector = 1.
+finetune:
+  train:
+    seed: 0
+    epochs: 1               # paper: 1000
+    batch_size: 8           # paper: 32
+    lr: 0.0001              # paper: 1e-5
+    device: auto
+    amp: none
+    channels_last: true
+    workers: 0
+    processes: 1
+    patience: 0             # epochs without a better validation success before stopping; 0: off
+    val_batches: 0
+  pipeline:                 # the paper's values for 240x320 crops
+    temperature: 0.01
+    inlier_threshold: 50.0  # a, px
+    inlier_sharpness: 5.0   # b
+    window: 8
+  validation:               # the weighted pipeline on the validation pairs, each epoch
+    ransac: {threshold: 3.0, confidence: 0.999, max_iters: 2000, seed: 0}
+    success_px: 10.0
+  variants:                 # the paper's Table I rows and its Table IV ablation
+    multipoint: {init: multipoint, weighted_detector: false, loss: {descriptor: 1.0, detector: 1.0}}
+    base: {init: multipoint_w, loss: {descriptor: 1.0, detector: 1.0}}
+    transfer: {init: multipoint_w, loss: {transfer: 1.0, descriptor: 1.0, detector: 1.0}}
+    corner: {init: multipoint_w, loss: {corner: 1.0, descriptor: 1.0, detector: 1.0}}
+    frobenius: {init: multipoint_w, loss: {frobenius: 1.0, descriptor: 1.0, detector: 1.0}}
+    transfer_corner: {init: multipoint_w, loss: {transfer: 1.0, corner: 1.0, descriptor: 1.0, detector: 1.0}}
+    transfer_frobenius: {init: multipoint_w, loss: {transfer: 1.0, frobenius: 1.0, descriptor: 1.0, detector: 1.0}}

@@ -102,8 +102,12 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5, help="timed inference runs per row")
     parser.add_argument("--train-steps", type=int, default=3, help="timed training steps per row")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
-    parser.add_argument("--bf16", choices=["auto", "always", "never"], default="auto",
-                        help="bf16 rows: auto = only with native CPU bf16 (default)")
+    parser.add_argument(
+        "--bf16",
+        choices=["auto", "always", "never"],
+        default="auto",
+        help="bf16 rows: auto = only with native CPU bf16 (default)",
+    )
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)

@@ -40,3 +40,16 @@ pretrain:
   variants:
     multipoint: {weighted_detector: false}
     multipoint_w: {weighted_detector: true}
+
+finetune:
+  train: {seed: 0, epochs: 1, batch_size: 2, lr: 0.0001, device: cpu, amp: none, channels_last: true, workers: 0, processes: 1, patience: 0, val_batches: 0}
+  pipeline: {temperature: 0.01, inlier_threshold: 25.0, inlier_sharpness: 5.0, window: 8}
+  validation: {ransac: {threshold: 3.0, confidence: 0.99, max_iters: 200, seed: 0}, success_px: 10.0}
+  variants:
+    multipoint: {init: multipoint, weighted_detector: false, loss: {descriptor: 1.0, detector: 1.0}}
+    base: {init: multipoint_w, loss: {descriptor: 1.0, detector: 1.0}}
+    transfer: {init: multipoint_w, loss: {transfer: 1.0, descriptor: 1.0, detector: 1.0}}
+    corner: {init: multipoint_w, loss: {corner: 1.0, descriptor: 1.0, detector: 1.0}}
+    frobenius: {init: multipoint_w, loss: {frobenius: 1.0, descriptor: 1.0, detector: 1.0}}
+    transfer_corner: {init: multipoint_w, loss: {transfer: 1.0, corner: 1.0, descriptor: 1.0, detector: 1.0}}
+    transfer_frobenius: {init: multipoint_w, loss: {transfer: 1.0, frobenius: 1.0, descriptor: 1.0, detector: 1.0}}

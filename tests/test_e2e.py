@@ -88,15 +88,45 @@ def test_repro_pretrains_both_networks(project: Path, variant: str) -> None:
     assert ckpt["state"]["finished"]
 
 
+def _changed_stages(project: Path, edit) -> set[str]:
+    """The stages `dvc status` lists after an edit of params.yaml (the edit is undone). DVC
+    lists the stages whose own params or deps changed; stages downstream rerun when those
+    stages' outputs change."""
+    text = (project / "params.yaml").read_text()
+    raw = yaml.safe_load(text)
+    edit(raw)
+    (project / "params.yaml").write_text(yaml.safe_dump(raw))
+    try:
+        return set(json.loads(_run(["dvc", "status", "--json"], project)))
+    finally:
+        (project / "params.yaml").write_text(text)
+
+
 def test_repro_is_up_to_date_and_params_rerun_only_dependents(project: Path) -> None:
     assert "up to date" in _run(["dvc", "status"], project)
-    params = (project / "params.yaml").read_text()
-    (project / "params.yaml").write_text(params.replace("seed: 1", "seed: 2"))
-    try:
-        changed = json.loads(_run(["dvc", "status", "--json"], project))
-    finally:
-        (project / "params.yaml").write_text(params)
-    assert set(changed) == {"split"}
+
+    def split_seed(p):
+        p["split"]["seed"] = 2
+
+    def transfer_weight(p):
+        p["finetune"]["variants"]["transfer"]["loss"]["transfer"] = 0.5
+
+    def weighted_pretrain(p):
+        p["pretrain"]["variants"]["multipoint_w"]["detector"] = 0.5
+
+    assert _changed_stages(project, split_seed) == {"split"}
+    assert _changed_stages(project, transfer_weight) == {"finetune@transfer"}
+    assert _changed_stages(project, weighted_pretrain) == {"pretrain@multipoint_w"}
+
+
+def test_repro_finetunes_every_variant(project: Path) -> None:
+    variants = yaml.safe_load((project / "params.yaml").read_text())["finetune"]["variants"]
+    shown = json.loads(_run(["dvc", "metrics", "show", "--json"], project))
+    metrics = next(iter(shown.values()))["data"]
+    for variant in variants:
+        best = metrics[f"metrics/finetune/{variant}.json"]["data"]["best"]
+        assert 0.0 <= best["val/success"] <= 1.0 and best["epoch"] >= 0
+        assert load_model(project / f"models/finetune/{variant}.pt").config
 
 
 def test_real_data_source_generates_nothing(project: Path, write_dataset, tmp_path: Path) -> None:
@@ -117,3 +147,13 @@ def test_real_data_source_generates_nothing(project: Path, write_dataset, tmp_pa
     split = read_split(real / "data/split.json")
     assert split.source == "multipoint" and split.train.images == str(train[0])
     assert len(split.train.keys) + len(split.val.keys) == 6 and len(split.test.keys) == 2
+
+
+def test_exp_run_set_param_reruns_only_that_variant(project: Path) -> None:
+    """`dvc exp run -S` on one variant's loss weight runs that stage alone (runs last: it
+    leaves the experiment's params in the workspace)."""
+    out = _run(["dvc", "exp", "run", "-S", "finetune.variants.transfer.loss.transfer=0.5"], project)
+    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    assert ran == {"finetune@transfer"}
+    assert yaml.safe_load((project / "params.yaml").read_text())["finetune"]["variants"][
+        "transfer"]["loss"]["transfer"] == 0.5  # fmt: skip

@@ -102,3 +102,161 @@ def descriptor_loss(
     mask = source_valid.flatten(1)[:, :, None] & target_valid.flatten(1)[:, None, :]
     mask = mask.to(loss.dtype)
     return (loss * mask).sum() / mask.sum().clamp(min=1.0)
+
+
+# Task-based losses (fine-tuning). Homographies map source to target pixels; they are compared
+# in coordinates normalised to [-1, 1] under the pixel-centre convention, x_n = (2x + 1) / W - 1,
+# where the image's outer corners are (+-1, +-1). Normalised homographies are scaled so that
+# H_n[2, 2] = 1, so the losses do not depend on the scale of their inputs.
+
+
+def welsch(x: Tensor, c: float = 0.1) -> Tensor:
+    """Welsch robust loss 1 - exp(-(x / c)^2 / 2), element-wise: (*) -> (*) in [0, 1)."""
+    return 1.0 - torch.exp(-0.5 * (x / c).square())
+
+
+def _pixel_to_normalised(image_size: tuple[int, int], like: Tensor) -> Tensor:
+    """(3, 3) T with T (x, y, 1) = ((2x + 1) / W - 1, (2y + 1) / H - 1, 1)."""
+    height, width = image_size
+    return like.new_tensor(
+        [[2.0 / width, 0.0, 1.0 / width - 1.0], [0.0, 2.0 / height, 1.0 / height - 1.0], [0, 0, 1]]
+    )
+
+
+def _safe_divisor(x: Tensor, eps: float) -> Tensor:
+    """x with magnitudes below eps replaced by +-eps (the sign of x, + for 0)."""
+    return torch.where(x.abs() < eps, torch.where(x < 0, -eps, eps), x)
+
+
+def normalize_points(points: Tensor, image_size: tuple[int, int]) -> Tensor:
+    """(..., 2) (x, y) pixels of an (H, W) image -> (..., 2) in [-1, 1]: (2x + 1) / W - 1."""
+    height, width = image_size
+    scale = points.new_tensor([2.0 / width, 2.0 / height])
+    return points * scale + (scale / 2 - 1)
+
+
+def normalize_homography(homography: Tensor, image_size: tuple[int, int]) -> Tensor:
+    """Pixel homography (B, 3, 3) -> the same map in normalised coordinates, H_n = T H T^-1,
+    scaled so that H_n[2, 2] = 1 (where that entry is not ~0)."""
+    t = _pixel_to_normalised(image_size, homography)
+    h, w = image_size
+    t_inv = t.new_tensor([[w / 2.0, 0.0, (w - 1) / 2.0], [0.0, h / 2.0, (h - 1) / 2.0], [0, 0, 1]])
+    normalised = t @ homography @ t_inv
+    return normalised / _safe_divisor(normalised[:, 2:, 2:], 1e-8)
+
+
+def safe_inverse(matrix: Tensor, eps: float = 1e-8) -> Tensor:
+    """Inverse of (B, 3, 3) matrices as adjugate / determinant, the determinant kept at least
+    ``eps`` in magnitude: exact for invertible matrices, finite values and gradients for
+    singular ones."""
+    c0, c1, c2 = matrix.unbind(dim=-1)  # columns
+    rows = torch.stack(
+        [torch.linalg.cross(c1, c2), torch.linalg.cross(c2, c0), torch.linalg.cross(c0, c1)],
+        dim=-2,
+    )
+    det = (c0 * rows[..., 0, :]).sum(dim=-1)
+    return rows / _safe_divisor(det, eps)[..., None, None]
+
+
+def _warp(homography: Tensor, points: Tensor, eps: float = 1e-8) -> Tensor:
+    """(B, 3, 3), (B, N, 2) -> (B, N, 2), homogeneous w kept at least ``eps`` in magnitude."""
+    mapped = points @ homography[:, :2, :2].transpose(1, 2) + homography[:, None, :2, 2]
+    w = (points * homography[:, None, 2, :2]).sum(dim=-1, keepdim=True) + homography[:, None, 2:, 2]
+    return mapped / _safe_divisor(w, eps)
+
+
+def _batch_mean(per_pair: Tensor, mask: Tensor | None) -> Tensor:
+    """(B,) -> () mean over the pairs where ``mask`` (B,) bool is True; 0 if there are none."""
+    if mask is None:
+        return per_pair.mean()
+    kept = torch.where(mask, per_pair, torch.zeros_like(per_pair))
+    return kept.sum() / mask.sum().clamp(min=1).to(per_pair.dtype)
+
+
+def _residual_homographies(
+    h_est: Tensor, h_gt: Tensor, image_size: tuple[int, int]
+) -> tuple[Tensor, Tensor]:
+    """H_gt_n^-1 H_est_n and H_est_n^-1 H_gt_n, both (B, 3, 3), normalised coordinates."""
+    est = normalize_homography(h_est, image_size)
+    gt = normalize_homography(h_gt.to(h_est), image_size)
+    return safe_inverse(gt) @ est, safe_inverse(est) @ gt
+
+
+def corner_loss(
+    h_est: Tensor,
+    h_gt: Tensor,
+    image_size: tuple[int, int],
+    c: float = 0.1,
+    mask: Tensor | None = None,
+) -> Tensor:
+    """Corner loss: Welsch of C - H_gt^-1 H_est C and C - H_est^-1 H_gt C, C the normalised
+    image corners (+-1, +-1), averaged over the 2 x 2 x 4 elements and the pairs.
+
+    Args:
+        h_est, h_gt: (B, 3, 3) source -> target pixels.
+        image_size: (H, W).
+        c: Welsch scale.
+        mask: (B,) bool, the pairs that count (e.g. ``Estimate.ok``); None for all.
+
+    Returns:
+        () the mean loss; 0 if no pair counts.
+    """
+    forward, inverse = _residual_homographies(h_est, h_gt, image_size)
+    corners = h_est.new_tensor([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+    corners = corners.expand(h_est.shape[0], 4, 2)
+    errors = torch.stack([corners - _warp(forward, corners), corners - _warp(inverse, corners)], 1)
+    return _batch_mean(welsch(errors, c).flatten(1).mean(dim=1), mask)
+
+
+def frobenius_loss(
+    h_est: Tensor,
+    h_gt: Tensor,
+    image_size: tuple[int, int],
+    c: float = 0.1,
+    mask: Tensor | None = None,
+) -> Tensor:
+    """Frobenius loss: Welsch of H_gt^-1 H_est - I and H_est^-1 H_gt - I (normalised
+    coordinates), averaged over the 2 x 9 elements and the pairs.
+
+    Args:
+        h_est, h_gt: (B, 3, 3) source -> target pixels.
+        image_size: (H, W).
+        c: Welsch scale.
+        mask: (B,) bool, the pairs that count; None for all.
+
+    Returns:
+        () the mean loss; 0 if no pair counts.
+    """
+    forward, inverse = _residual_homographies(h_est, h_gt, image_size)
+    eye = torch.eye(3, dtype=forward.dtype, device=forward.device)
+    errors = torch.stack([forward - eye, inverse - eye], dim=1)
+    return _batch_mean(welsch(errors, c).flatten(1).mean(dim=1), mask)
+
+
+def transfer_loss(
+    h_gt: Tensor,
+    src_points: Tensor,
+    dst_points: Tensor,
+    image_size: tuple[int, int],
+    c: float = 0.1,
+    mask: Tensor | None = None,
+) -> Tensor:
+    """Transfer loss: Welsch of H_gt Q_s - Q_t and H_gt^-1 Q_t - Q_s over all matches
+    (normalised coordinates), averaged over the 2 x 2 x N elements and the pairs.
+
+    Args:
+        h_gt: (B, 3, 3) source -> target pixels.
+        src_points: (B, N, 2) source keypoints, pixels.
+        dst_points: (B, N, 2) their (pseudo-)targets, pixels.
+        image_size: (H, W).
+        c: Welsch scale.
+        mask: (B,) bool, the pairs that count; None for all (the loss does not depend on the
+            estimated homography, so failed estimates may count).
+
+    Returns:
+        () the mean loss; 0 if no pair counts.
+    """
+    gt = normalize_homography(h_gt.to(src_points), image_size)
+    src, dst = normalize_points(src_points, image_size), normalize_points(dst_points, image_size)
+    errors = torch.stack([_warp(gt, src) - dst, _warp(safe_inverse(gt), dst) - src], dim=1)
+    return _batch_mean(welsch(errors, c).flatten(1).mean(dim=1), mask)

@@ -215,6 +215,59 @@ class LossParams(Section):
 
     descriptor: DescriptorLossParams = DescriptorLossParams()
     detector_weights: DetectorWeights = DetectorWeights()
+    welsch: Annotated[float, Field(gt=0.0)] = 0.1  # c of the robust loss on task errors
+
+
+class PipelineParams(Section):
+    """The differentiable registration pipeline (the paper, for 240x320 training crops)."""
+
+    temperature: Annotated[float, Field(gt=0.0)] = 0.01  # tau of the soft matching
+    inlier_threshold: Annotated[float, Field(gt=0.0)] = 50.0  # a, pixels
+    inlier_sharpness: Annotated[float, Field(gt=0.0)] = 5.0  # b
+    window: PositiveInt = 8  # keypoint extraction window, pixels
+
+
+class RansacParams(Section):
+    """The weighted pipeline's RANSAC (inference: no ground truth)."""
+
+    threshold: Annotated[float, Field(gt=0.0)] = 3.0  # pixels, inlier reprojection error
+    confidence: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.999
+    max_iters: PositiveInt = 2000
+    seed: Seed = 0
+
+
+class ValidationParams(Section):
+    """Early stopping of fine-tuning on validation registration (weighted pipeline)."""
+
+    ransac: RansacParams = RansacParams()
+    success_px: Annotated[float, Field(gt=0.0)] = 10.0  # mean corner error counted a success
+
+
+class TaskLossWeights(Section):
+    """lambda_C, lambda_F, lambda_T, lambda_D, lambda_K of the total fine-tuning loss."""
+
+    corner: Annotated[float, Field(ge=0.0)] = 0.0
+    frobenius: Annotated[float, Field(ge=0.0)] = 0.0
+    transfer: Annotated[float, Field(ge=0.0)] = 0.0
+    descriptor: Annotated[float, Field(ge=0.0)] = 1.0
+    detector: Annotated[float, Field(ge=0.0)] = 1.0
+
+
+class FinetuneVariant(Section):
+    """One fine-tuning: the pretrained network it starts from and its loss weights."""
+
+    init: Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")]  # a pretrain.variants name
+    weighted_detector: bool = True
+    loss: TaskLossWeights = TaskLossWeights()
+
+
+class FinetuneParams(Section):
+    """Task-oriented fine-tuning (stages finetune@<variant>), one loop for every variant."""
+
+    train: TrainParams
+    pipeline: PipelineParams = PipelineParams()
+    validation: ValidationParams = ValidationParams()
+    variants: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], FinetuneVariant]
 
 
 class PretrainParams(Section):
@@ -234,6 +287,17 @@ class Params(Section):
     model: ModelParams = ModelParams()
     loss: LossParams = LossParams()
     pretrain: PretrainParams
+    finetune: FinetuneParams
+
+    @model_validator(mode="after")
+    def _finetune_inits_exist(self) -> Params:
+        for name, variant in self.finetune.variants.items():
+            if variant.init not in self.pretrain.variants:
+                raise ValueError(
+                    f"finetune.variants.{name}.init = {variant.init!r}: no such pretrain variant "
+                    f"(pretrain.variants has {sorted(self.pretrain.variants)})"
+                )
+        return self
 
 
 # PyYAML follows YAML 1.1, where `1e-05` (no dot, as `dvc exp run -S` writes it) is a string.

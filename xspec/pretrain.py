@@ -51,21 +51,18 @@ def forward_pair(model: nn.Module, batch: Batch) -> dict[str, Tensor]:
     }
 
 
-class PretrainLoss:
-    """lambda_K L_K + lambda_D L_D of one pretraining variant, as a picklable callable."""
+class DirectLosses:
+    """MultiPoint's detector and descriptor losses on a forward pass of a training pair."""
 
-    def __init__(self, params: Params, variant: str) -> None:
-        self.variant = params.pretrain.variants[variant]
+    def __init__(self, params: Params, weighted_detector: bool) -> None:
         weights = params.loss.detector_weights
         self.class_weights = (
-            keypoint_class_weights(weights.keypoint, weights.dustbin)
-            if self.variant.weighted_detector
-            else None
+            keypoint_class_weights(weights.keypoint, weights.dustbin) if weighted_detector else None
         )
         self.desc = params.loss.descriptor
 
-    def __call__(self, model: nn.Module, batch: Batch) -> dict[str, Tensor]:
-        out = forward_pair(model, batch)
+    def __call__(self, out: dict[str, Tensor], batch: Batch) -> tuple[Tensor, Tensor]:
+        """(detector, descriptor) losses of :func:`forward_pair`'s output."""
         valid_s = valid_cells(batch["source_valid"])
         valid_t = valid_cells(batch["target_valid"])
         det = detector_loss(
@@ -85,6 +82,18 @@ class PretrainLoss:
             self.desc.margin_n,
             self.desc.threshold,
         )
+        return det, desc
+
+
+class PretrainLoss:
+    """lambda_K L_K + lambda_D L_D of one pretraining variant, as a picklable callable."""
+
+    def __init__(self, params: Params, variant: str) -> None:
+        self.variant = params.pretrain.variants[variant]
+        self.direct = DirectLosses(params, self.variant.weighted_detector)
+
+    def __call__(self, model: nn.Module, batch: Batch) -> dict[str, Tensor]:
+        det, desc = self.direct(forward_pair(model, batch), batch)
         total = self.variant.detector * det + self.variant.descriptor * desc
         return {"total": total, "detector": det.detach(), "descriptor": desc.detach()}
 

@@ -1,0 +1,506 @@
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+
+from xspec.model.network import CELL, DUSTBIN, image_to_cells
+from xspec.registration import (
+    DifferentiablePipeline,
+    Estimate,
+    Keypoints,
+    WeightedPipeline,
+    extract_keypoints,
+    inlier_score,
+    ransac_iterations,
+    sample_minimal_sets,
+    soft_argmax_windows,
+    soft_match,
+    transform_points,
+    weighted_dlt,
+    weighted_ransac,
+    zncc,
+)
+from xspec.registration.pipelines import extract_and_match
+from xspec.registration.ransac import weighted_ransac_batch
+
+DOUBLE = torch.float64
+
+
+def _homography(dtype: torch.dtype = DOUBLE) -> torch.Tensor:
+    return torch.tensor([[1.05, 0.08, 4.0], [-0.06, 0.97, 3.0], [2e-4, -3e-4, 1.0]], dtype=dtype)
+
+
+def _ace(h_est: torch.Tensor, h_gt: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
+    """(B, 3, 3) -> (B,) mean corner error ||c - H_est^-1 H_gt c|| in pixels."""
+    height, width = size
+    corners = h_gt.new_tensor([[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1]])
+    corners = corners.expand(h_gt.shape[0], 4, 2)
+    back = transform_points(torch.linalg.inv(h_est.to(h_gt)) @ h_gt, corners)
+    return (back - corners).norm(dim=-1).mean(dim=-1)
+
+
+def _spike_logits(points: torch.Tensor, size: tuple[int, int], high: float = 30.0) -> torch.Tensor:
+    """(B, N, 2) integer pixels -> (B, 65, Hc, Wc) logits with a spike at each point."""
+    b = points.shape[0]
+    image = torch.zeros(b, *size)
+    batch = torch.arange(b)[:, None].expand(points.shape[:2])
+    image[batch, points[..., 1].long(), points[..., 0].long()] = high
+    cells = image_to_cells(image)
+    return torch.cat([cells, torch.zeros_like(cells[:, :1])], dim=1)
+
+
+class TestSoftArgmax:
+    def test_spike_gives_its_pixel(self) -> None:
+        size = (16, 24)
+        points = torch.tensor([[[3, 5], [10, 1], [21, 14], [8, 8]]])
+        logits = _spike_logits(points, size, high=40.0)
+        kp = extract_keypoints(logits, F.normalize(torch.randn(1, 4, 2, 3), dim=1))
+        assert kp.points.shape == (1, 6, 2)
+        assert kp.scores.shape == (1, 6) and kp.descriptors.shape == (1, 6, 4)
+        found = torch.cdist(points.float(), kp.points).min(dim=-1).values
+        assert found.max() < 1e-4
+        # Windows are row-major: (3, 5) is in window (row 0, col 0), (21, 14) in (1, 2).
+        assert torch.allclose(kp.points[0, 0], torch.tensor([3.0, 5.0]), atol=1e-4)
+        assert torch.allclose(kp.points[0, 5], torch.tensor([21.0, 14.0]), atol=1e-4)
+
+    def test_uniform_window_gives_its_centre(self) -> None:
+        points = soft_argmax_windows(torch.zeros(1, 8, 16))
+        expected = torch.tensor([[[3.5, 3.5], [11.5, 3.5]]])
+        assert torch.allclose(points, expected)
+
+    def test_other_window_sizes(self) -> None:
+        response = torch.zeros(2, 16, 16)
+        response[:, 9, 2] = 50.0
+        points = soft_argmax_windows(response, window=4)
+        assert points.shape == (2, 16, 2)
+        assert torch.allclose(points[:, 8], torch.tensor([2.0, 9.0]).expand(2, 2), atol=1e-4)
+        with pytest.raises(ValueError, match="window"):
+            soft_argmax_windows(response, window=5)
+
+    def test_scores_are_the_heatmap(self) -> None:
+        size = (8, 8)
+        logits = _spike_logits(torch.tensor([[[2, 6]]]), size, high=40.0)
+        kp = extract_keypoints(logits, torch.ones(1, 3, 1, 1))
+        assert kp.scores.item() == pytest.approx(1.0, abs=1e-4)
+        logits[:, DUSTBIN] = 40.0  # as likely as the pixel: half the mass
+        assert extract_keypoints(logits, torch.ones(1, 3, 1, 1)).scores.item() == pytest.approx(
+            0.5, abs=1e-4
+        )
+
+    def test_gradcheck(self) -> None:
+        logits = torch.randn(1, 65, 2, 2, dtype=DOUBLE, requires_grad=True)
+        desc = torch.randn(1, 3, 2, 2, dtype=DOUBLE, requires_grad=True)
+
+        def fn(lg: torch.Tensor, d: torch.Tensor) -> tuple[torch.Tensor, ...]:
+            kp = extract_keypoints(lg, d)
+            return kp.points, kp.scores, kp.descriptors
+
+        assert torch.autograd.gradcheck(fn, (logits, desc))
+
+
+class TestZncc:
+    def test_known_values(self) -> None:
+        a = torch.tensor([[[1.0, 2.0, 3.0], [1.0, 1.0, 1.0]]])
+        b = torch.tensor([[[2.0, 4.0, 6.0], [3.0, 2.0, 1.0], [5.0, 5.0, 5.0]]])
+        out = zncc(a, b)
+        assert out.shape == (1, 2, 3)
+        assert torch.allclose(out[0, 0], torch.tensor([1.0, -1.0, 0.0]), atol=1e-6)
+        assert torch.equal(out[0, 1], torch.zeros(3))  # zero variance correlates 0
+
+    def test_invariant_to_offset_and_gain(self) -> None:
+        a, b = torch.randn(2, 5, 8), torch.randn(2, 7, 8)
+        assert torch.allclose(zncc(a, b), zncc(3 * a + 1, 0.5 * b - 2), atol=1e-5)
+
+    def test_finite_gradient_at_zero_variance(self) -> None:
+        a = torch.ones(1, 2, 4, requires_grad=True)
+        zncc(a, torch.randn(1, 3, 4)).sum().backward()
+        assert a.grad.isfinite().all()
+
+
+def _keypoints(points: torch.Tensor, desc: torch.Tensor) -> Keypoints:
+    return Keypoints(points, torch.ones(points.shape[:2], dtype=points.dtype), desc)
+
+
+class TestSoftMatch:
+    def test_identical_descriptors_find_the_true_point(self) -> None:
+        torch.manual_seed(0)
+        size, n = (32, 48), 24
+        points = torch.rand(1, n, 2) * torch.tensor([47.0, 31.0])
+        desc = F.normalize(torch.randn(1, n, 64), dim=-1)  # near-orthogonal
+        perm = torch.randperm(n)
+        src = _keypoints(points, desc)
+        tgt = _keypoints(points[:, perm], desc[:, perm])
+        heat = torch.rand(1, *size)
+        desc_map = F.normalize(torch.randn(1, 64, 4, 6), dim=1)
+        m = soft_match(src, tgt, heat, desc_map, size, temperature=0.01)
+        assert m.points.shape == (1, n, 2) and m.scores.shape == (1, n)
+        assert m.descriptors.shape == (1, n, 64) and m.match_scores.shape == (1, n)
+        assert torch.allclose(m.points, points, atol=1e-3)
+        assert ((m.match_scores >= 0) & (m.match_scores <= 1)).all()
+
+    def test_match_score_of_the_sampled_descriptor(self) -> None:
+        size = (8, 8)
+        d = F.normalize(torch.randn(1, 16), dim=-1)
+        src = _keypoints(torch.tensor([[[3.5, 3.5]]]), d[:, None])
+        tgt = _keypoints(torch.tensor([[[2.0, 5.0]]]), d[:, None])
+        m = soft_match(src, tgt, torch.full((1, 8, 8), 0.25), d[:, :, None, None], size)
+        assert torch.allclose(m.points, tgt.points)
+        assert m.scores.item() == pytest.approx(0.25)
+        assert m.match_scores.item() == pytest.approx(1.0, abs=1e-5)
+
+    def test_gradcheck(self) -> None:
+        torch.manual_seed(1)
+        size = (16, 16)
+        args = (
+            torch.rand(1, 3, 2, dtype=DOUBLE) * 14 + 0.7,
+            torch.randn(1, 3, 5, dtype=DOUBLE),
+            torch.rand(1, 4, 2, dtype=DOUBLE) * 14 + 0.7,
+            torch.randn(1, 4, 5, dtype=DOUBLE),
+            torch.rand(1, 16, 16, dtype=DOUBLE),
+            torch.randn(1, 5, 2, 2, dtype=DOUBLE),
+        )
+        args = tuple(a.requires_grad_() for a in args)
+
+        def fn(ps, ds, pt, dt, heat, dmap) -> tuple[torch.Tensor, ...]:  # noqa: ANN001
+            src, tgt = _keypoints(ps, ds), _keypoints(pt, dt)
+            m = soft_match(src, tgt, heat, dmap, size, temperature=0.5)
+            return m.points, m.scores, m.descriptors, m.match_scores
+
+        assert torch.autograd.gradcheck(fn, args)
+
+
+class TestInlierScore:
+    def test_known_values(self) -> None:
+        err = torch.tensor([0.0, 50.0, 500.0])
+        s = inlier_score(err, a=50.0, b=5.0)
+        assert s[0].item() == pytest.approx(1 / (1 + math.exp(-5)))
+        assert s[1].item() == pytest.approx(0.5)
+        assert s[2].item() < 1e-15
+        assert (inlier_score(torch.linspace(0, 200, 50)).diff() < 0).all()
+
+    def test_gradcheck(self) -> None:
+        err = (torch.rand(10, dtype=DOUBLE) * 100).requires_grad_()
+        assert torch.autograd.gradcheck(inlier_score, (err,))
+
+
+def _correspondences(
+    b: int = 2, n: int = 20, noise: float = 0.0, seed: int = 0
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    h = _homography().expand(b, 3, 3).clone()
+    h[b // 2, 0, 2] = -6.0
+    src = torch.rand(b, n, 2, generator=g, dtype=DOUBLE) * torch.tensor(
+        [320.0, 240.0], dtype=DOUBLE
+    )
+    dst = transform_points(h, src) + noise * torch.randn(b, n, 2, generator=g, dtype=DOUBLE)
+    return h, src, dst
+
+
+class TestWeightedDlt:
+    def test_exact_correspondences(self) -> None:
+        h, src, dst = _correspondences()
+        weights = torch.rand(2, 20, dtype=DOUBLE) + 0.1
+        est, ok = weighted_dlt(src, dst, weights)
+        assert est.shape == (2, 3, 3) and ok.all()
+        assert torch.allclose(est, h, atol=1e-9)
+        assert torch.allclose(est[:, 2, 2], torch.ones(2, dtype=DOUBLE))
+
+    def test_matches_opencv(self) -> None:
+        h, src, dst = _correspondences()
+        est, ok = weighted_dlt(src.float(), dst.float(), torch.ones(2, 20))
+        assert est.dtype == torch.float32 and ok.all()
+        for i in range(2):
+            ref, _ = cv2.findHomography(src[i].numpy(), dst[i].numpy(), 0)
+            np.testing.assert_allclose(est[i].numpy(), ref, rtol=1e-4, atol=1e-5)
+
+    def test_close_to_opencv_on_noisy_points(self) -> None:
+        # OpenCV refines the DLT by Levenberg-Marquardt: not identical, but close.
+        _, src, dst = _correspondences(noise=0.5)
+        est, _ = weighted_dlt(src, dst, torch.ones(2, 20, dtype=DOUBLE))
+        ref = torch.stack(
+            [
+                torch.from_numpy(cv2.findHomography(s.numpy(), d.numpy(), 0)[0])
+                for s, d in zip(src, dst, strict=True)
+            ]
+        )
+        assert (_ace(est, ref, (240, 320)) < 0.1).all()
+
+    def test_four_points(self) -> None:
+        _, src, dst = _correspondences(n=4)
+        est, ok = weighted_dlt(src, dst, torch.ones(2, 4, dtype=DOUBLE))
+        ref = torch.from_numpy(
+            cv2.getPerspectiveTransform(
+                src[0].numpy().astype(np.float32), dst[0].numpy().astype(np.float32)
+            )
+        )
+        assert ok.all() and torch.allclose(est[0], ref.to(DOUBLE), atol=1e-4)
+
+    def test_weight_scale_invariance(self) -> None:
+        _, src, dst = _correspondences(noise=2.0)
+        weights = torch.rand(2, 20, dtype=DOUBLE)
+        a, _ = weighted_dlt(src, dst, weights)
+        b, _ = weighted_dlt(src, dst, weights * 1e-3)
+        c, _ = weighted_dlt(src, dst, weights * 1e4)
+        assert torch.allclose(a, b, atol=1e-10) and torch.allclose(a, c, atol=1e-10)
+
+    def test_zero_weights_remove_points(self) -> None:
+        h, src, dst = _correspondences(n=30)
+        dst = dst.clone()
+        dst[:, 20:] += 40.0  # outliers
+        weights = torch.ones(2, 30, dtype=DOUBLE)
+        weights[:, 20:] = 0.0
+        est, ok = weighted_dlt(src, dst, weights)
+        assert ok.all() and torch.allclose(est, h, atol=1e-9)
+
+    def test_degenerate_inputs(self) -> None:
+        _, src, dst = _correspondences(b=1, n=10)
+        src, dst = src.repeat(7, 1, 1), dst.repeat(7, 1, 1)
+        weights = torch.rand(7, 10, dtype=DOUBLE) + 0.1
+        weights[0] = 0.0  # no weight
+        weights[1] = 1e-12  # next to none
+        weights[2, 3:] = 0.0  # three points
+        src[3, :, 1] = 0.5 * src[3, :, 0] + 7.0  # collinear source
+        dst[4, :, 1] = 100.0  # collinear destination
+        src[5] = 12.0  # coincident
+        weights[6] = 0.0
+        weights[6, :4] = 1.0  # fine: four points
+        src, dst, weights = (t.clone().requires_grad_() for t in (src, dst, weights))
+        est, ok = weighted_dlt(src, dst, weights)
+        assert ok.tolist() == [False] * 6 + [True]
+        assert torch.equal(est[:6], torch.eye(3, dtype=DOUBLE).expand(6, 3, 3))
+        (est * torch.randn_like(est)).sum().backward()
+        for t in (src, dst, weights):
+            assert t.grad.isfinite().all()
+
+    def test_float32_degenerate_gradients_finite(self) -> None:
+        src = torch.zeros(3, 50, 2, requires_grad=True)
+        dst = torch.zeros(3, 50, 2, requires_grad=True)
+        weights = torch.zeros(3, 50, requires_grad=True)
+        est, ok = weighted_dlt(src, dst, weights)
+        est.sum().backward()
+        assert not ok.any() and est.isfinite().all()
+        assert src.grad.isfinite().all() and weights.grad.isfinite().all()
+
+    def test_symmetric_grid_gradients_finite(self) -> None:
+        # The identity on a grid gives repeated eigenvalues, where plain eigh backward gives NaN.
+        grid = torch.stack(torch.meshgrid(torch.arange(4.0), torch.arange(4.0), indexing="xy"), -1)
+        src = grid.reshape(1, 16, 2).to(DOUBLE).requires_grad_()
+        est, ok = weighted_dlt(src, src.detach().clone(), torch.ones(1, 16, dtype=DOUBLE))
+        (est * torch.randn_like(est)).sum().backward()
+        assert ok.all() and torch.allclose(est[0], torch.eye(3, dtype=DOUBLE), atol=1e-12)
+        assert src.grad.isfinite().all()
+
+    def test_gradcheck_through_inlier_score(self) -> None:
+        h, src, dst = _correspondences(b=1, n=6, noise=3.0, seed=3)
+        src, dst = src.requires_grad_(), dst.requires_grad_()
+        scores = (torch.rand(1, 6, dtype=DOUBLE) + 0.5).requires_grad_()
+
+        def fn(s: torch.Tensor, d: torch.Tensor, k: torch.Tensor) -> torch.Tensor:
+            err = (transform_points(h, s) - d).norm(dim=-1)
+            return weighted_dlt(s, d, k * inlier_score(err, a=5.0, b=2.0))[0]
+
+        assert torch.autograd.gradcheck(fn, (src, dst, scores))
+
+    def test_shape_errors(self) -> None:
+        with pytest.raises(ValueError, match="weights"):
+            weighted_dlt(torch.zeros(1, 5, 2), torch.zeros(1, 5, 2), torch.zeros(1, 4))
+
+
+def _ransac_problem(
+    n: int = 100, inlier_ratio: float = 0.4, seed: int = 0
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    g = torch.Generator().manual_seed(seed)
+    h = _homography()
+    src = torch.rand(n, 2, generator=g, dtype=DOUBLE) * torch.tensor([320.0, 240.0], dtype=DOUBLE)
+    dst = transform_points(h[None], src[None])[0]
+    dst = dst + 0.3 * torch.randn(n, 2, generator=g, dtype=DOUBLE)
+    is_inlier = torch.zeros(n, dtype=torch.bool)
+    is_inlier[: int(n * inlier_ratio)] = True
+    outliers = torch.rand(n, 2, generator=g, dtype=DOUBLE) * torch.tensor([320.0, 240.0])
+    dst = torch.where(is_inlier[:, None], dst, outliers)
+    return h, src, dst, is_inlier
+
+
+class TestWeightedRansac:
+    def test_iterations_formula(self) -> None:
+        assert ransac_iterations(0.5, 0.99) == pytest.approx(math.log(0.01) / math.log(1 - 1 / 16))
+        assert ransac_iterations(0.0, 0.99) == math.inf
+        assert ransac_iterations(1.0, 0.99) == 1.0
+
+    def test_recovers_homography(self) -> None:
+        h, src, dst, is_inlier = _ransac_problem()
+        gen = torch.Generator().manual_seed(0)
+        est, inliers, ok, iterations = weighted_ransac(
+            src, dst, torch.ones(100, dtype=DOUBLE), 3.0, generator=gen
+        )
+        assert ok and 0 < iterations < 2000
+        assert inliers.shape == (100,) and inliers.dtype == torch.bool
+        assert (inliers == is_inlier).float().mean() > 0.95
+        assert _ace(est[None], h[None], (240, 320)).item() < 1.0
+
+    def test_deterministic_for_a_seed(self) -> None:
+        _, src, dst, _ = _ransac_problem()
+        runs = [
+            weighted_ransac(src, dst, torch.ones(100), generator=torch.Generator().manual_seed(5))
+            for _ in range(2)
+        ]
+        assert torch.equal(runs[0].homography, runs[1].homography)
+        assert runs[0].iterations == runs[1].iterations
+
+    def test_weights_favour_inlier_samples(self) -> None:
+        _, src, dst, is_inlier = _ransac_problem()
+        weighted = torch.where(is_inlier, 1.0, 0.05).to(DOUBLE)
+        uniform = torch.ones(100, dtype=DOUBLE)
+
+        def all_inlier_share(w: torch.Tensor) -> float:
+            idx = sample_minimal_sets(w, 2000, torch.Generator().manual_seed(0))
+            assert idx.shape == (2000, 4)
+            assert (idx.sort(dim=1).values.diff(dim=1) > 0).all()  # distinct indices
+            return is_inlier[idx].all(dim=1).float().mean().item()
+
+        assert all_inlier_share(weighted) > 0.5 > 0.1 > all_inlier_share(uniform)
+        iters = {
+            name: weighted_ransac(
+                src, dst, w, 3.0, batch_hypotheses=8, generator=torch.Generator().manual_seed(0)
+            ).iterations
+            for name, w in (("weighted", weighted), ("uniform", uniform))
+        }
+        assert iters["weighted"] < iters["uniform"]
+
+    def test_too_few_weighted_matches_fail(self) -> None:
+        _, src, dst, _ = _ransac_problem(n=10)
+        weights = torch.zeros(10)
+        weights[:3] = 1.0
+        est, inliers, ok, iterations = weighted_ransac(src, dst, weights)
+        assert not ok and iterations == 0 and not inliers.any()
+        assert torch.equal(est, torch.eye(3, dtype=DOUBLE))
+
+    def test_batch(self) -> None:
+        h, src, dst, _ = _ransac_problem()
+        src2, dst2 = src.expand(2, -1, -1), dst.expand(2, -1, -1)
+        est, inliers, ok, iters = weighted_ransac_batch(src2, dst2, torch.ones(2, 100), seed=1)
+        assert est.shape == (2, 3, 3) and inliers.shape == (2, 100)
+        assert ok.all() and torch.equal(est[0], est[1]) and iters.shape == (2,)
+
+
+def _synthetic_pair(
+    size: tuple[int, int] = (128, 160), seed: int = 0
+) -> tuple[dict, dict, torch.Tensor]:
+    """Network outputs of a source and a target image related by a known homography.
+
+    Source keypoints sit near the centres of every other cell (isolated cells), each with its
+    own one-hot descriptor; the target has the same descriptor in the cell its warped position
+    falls into and logits whose window soft-argmax is that sub-pixel position exactly. Other
+    cells are empty: dustbin logit high, a shared background descriptor (not zero: renormalised
+    blends of zero and a code would copy the code to the empty neighbours).
+    """
+    height, width = size
+    hc, wc = height // CELL, width // CELL
+    h = torch.tensor([[0.97, 0.06, 5.0], [-0.05, 1.02, -3.0], [1e-4, -2e-4, 1.0]], dtype=DOUBLE)
+    rows, cols = torch.meshgrid(
+        torch.arange(1, hc - 1, 2), torch.arange(1, wc - 1, 2), indexing="ij"
+    )
+    src_pix = torch.stack([cols.flatten() * CELL + 3, rows.flatten() * CELL + 4], -1)
+    dst = transform_points(h[None], src_pix[None].to(DOUBLE))[0]
+    base = dst.floor().long()
+    inside = (base[:, 0] >= CELL) & (base[:, 0] < width - CELL)
+    inside &= (base[:, 1] >= CELL) & (base[:, 1] < height - CELL)
+    # Within 2 px of the cell centre, so the sampled descriptor is mostly the cell's own.
+    inside &= ((base % CELL >= 1) & (base % CELL <= CELL - 3)).all(dim=1)
+    cell = base // CELL
+    keep: list[int] = []
+    for i in torch.nonzero(inside)[:, 0].tolist():  # target cells isolated from each other
+        if all((cell[i] - cell[j]).abs().max() > 1 for j in keep):
+            keep.append(i)
+    n = len(keep)
+    src_pix, dst, base, cell = src_pix[keep], dst[keep], base[keep], cell[keep]
+
+    def empty(d: int) -> tuple[torch.Tensor, torch.Tensor]:
+        logits = torch.zeros(1, 65, hc, wc, dtype=DOUBLE)
+        logits[:, DUSTBIN] = 30.0
+        desc = torch.zeros(1, d, hc, wc, dtype=DOUBLE)
+        desc[:, -1] = 1.0
+        return logits, desc
+
+    src_logits, src_desc = empty(n + 1)
+    tgt_logits, tgt_desc = empty(n + 1)
+    codes = torch.eye(n + 1, n, dtype=DOUBLE)
+    src_cell = src_pix // CELL
+    src_logits[0, :, src_cell[:, 1], src_cell[:, 0]] = -30.0
+    src_logits[
+        0, (src_pix[:, 1] % CELL) * CELL + src_pix[:, 0] % CELL, src_cell[:, 1], src_cell[:, 0]
+    ] = 10.0
+    src_desc[0, :, src_cell[:, 1], src_cell[:, 0]] = codes
+    frac = dst - base
+    tgt_logits[0, :, cell[:, 1], cell[:, 0]] = -30.0
+    for dx in (0, 1):
+        for dy in (0, 1):
+            w = (frac[:, 0] if dx else 1 - frac[:, 0]) * (frac[:, 1] if dy else 1 - frac[:, 1])
+            k = ((base[:, 1] + dy) % CELL) * CELL + (base[:, 0] + dx) % CELL
+            tgt_logits[0, k, cell[:, 1], cell[:, 0]] = w.clamp_min(1e-12).log() + 10.0
+    tgt_desc[0, :, cell[:, 1], cell[:, 0]] = codes
+    src_out = {"logits": src_logits, "descriptors": src_desc}
+    tgt_out = {"logits": tgt_logits, "descriptors": tgt_desc}
+    return src_out, tgt_out, h[None]
+
+
+class TestPipelines:
+    size = (128, 160)
+
+    def test_synthetic_pair_is_consistent(self) -> None:
+        src_out, tgt_out, h = _synthetic_pair(self.size)
+        src, matches = extract_and_match(src_out, tgt_out, self.size)
+        strong = src.scores > 0.5
+        assert strong.sum() >= 12
+        warped = transform_points(h, src.points)
+        assert (warped - matches.points).norm(dim=-1)[strong].max() < 1e-3
+        assert (matches.match_scores[strong] > 0.85).all()
+
+    def test_differentiable_recovers_homography(self) -> None:
+        src_out, tgt_out, h = _synthetic_pair(self.size)
+        est = DifferentiablePipeline()(src_out, tgt_out, self.size, h)
+        assert isinstance(est, Estimate) and est.ok.all()
+        n = (self.size[0] // 8) * (self.size[1] // 8)
+        assert est.homography.shape == (1, 3, 3)
+        for t in (est.weights, est.match_scores, est.inliers):
+            assert t.shape == (1, n)
+        assert est.src_points.shape == est.dst_points.shape == (1, n, 2)
+        assert _ace(est.homography, h, self.size).item() < 1.0
+
+    def test_differentiable_gradients(self) -> None:
+        src_out, tgt_out, h = _synthetic_pair(self.size)
+        src_out = {k: (v + 0.1 * torch.randn_like(v)).requires_grad_() for k, v in src_out.items()}
+        est = DifferentiablePipeline()(src_out, tgt_out, self.size, h)
+        (est.homography * torch.randn(3, 3, dtype=DOUBLE)).sum().backward()
+        assert all(v.grad.isfinite().all() for v in src_out.values())
+        assert src_out["logits"].grad.abs().sum() > 0
+
+    def test_degenerate_batch_is_a_failure(self) -> None:
+        src_out, tgt_out, h = _synthetic_pair(self.size)
+        src_out = {k: v.float().requires_grad_() for k, v in src_out.items()}
+        tgt_out = {k: v.float() for k, v in tgt_out.items()}
+        # An inlier threshold of ~0 px with maximal sharpness zeroes every weight.
+        est = DifferentiablePipeline(inlier_threshold=1e-6, inlier_sharpness=1e4)(
+            src_out, tgt_out, self.size, h.float() + torch.tensor([[0, 0, 30.0]]).T
+        )
+        assert not est.ok.any() and torch.equal(est.homography[0], torch.eye(3))
+        est.homography.sum().backward()
+        assert all(v.grad.isfinite().all() for v in src_out.values())
+
+    def test_weighted_recovers_homography(self) -> None:
+        src_out, tgt_out, h = _synthetic_pair(self.size)
+        est = WeightedPipeline(seed=0)(src_out, tgt_out, self.size)
+        assert est.ok.all()
+        assert set(est.inliers.unique().tolist()) <= {0.0, 1.0}
+        assert est.inliers.sum() >= 12
+        assert _ace(est.homography, h, self.size).item() < 1.0
+
+    def test_size_mismatch(self) -> None:
+        src_out, tgt_out, h = _synthetic_pair(self.size)
+        with pytest.raises(ValueError, match="image_size"):
+            WeightedPipeline()(src_out, tgt_out, (64, 64))

@@ -1,0 +1,146 @@
+"""Task-oriented fine-tuning: the paper's contribution.
+
+The network's outputs on a training pair go through the differentiable registration pipeline
+(soft-argmax keypoints, soft matching, inlier scores from the ground-truth H, weighted DLT); the
+corner, Frobenius and transfer losses on its estimate and matches join MultiPoint's detector and
+descriptor losses: L = lambda_C L_C + lambda_F L_F + lambda_T L_T + lambda_D L_D + lambda_K L_K.
+Each epoch the weighted pipeline (RANSAC, no ground truth) registers the validation pairs; its
+success rate drives early stopping and picks the weights kept.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from torch import Tensor, nn
+
+from xspec.data.split import Split
+from xspec.losses import corner_loss, frobenius_loss, transfer_loss
+from xspec.metrics import mean_corner_error
+from xspec.model.io import load_model
+from xspec.model.network import MultiPoint
+from xspec.params import Params
+from xspec.pretrain import DirectLosses, forward_pair, training_pairs
+from xspec.registration.pipelines import DifferentiablePipeline, WeightedPipeline
+from xspec.train import Batch, FitResult, fit
+
+
+def _halves(out: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
+    return (
+        {"logits": out["logits_s"], "descriptors": out["desc_s"]},
+        {"logits": out["logits_t"], "descriptors": out["desc_t"]},
+    )
+
+
+class FinetuneLoss:
+    """The total fine-tuning loss of one variant, as a picklable callable."""
+
+    def __init__(self, params: Params, variant: str) -> None:
+        self.variant = params.finetune.variants[variant]
+        self.weights = self.variant.loss
+        self.direct = DirectLosses(params, self.variant.weighted_detector)
+        p = params.finetune.pipeline
+        self.pipeline = DifferentiablePipeline(
+            p.temperature, p.inlier_threshold, p.inlier_sharpness, p.window
+        )
+        self.welsch = params.loss.welsch
+
+    @property
+    def needs_pipeline(self) -> bool:
+        w = self.weights
+        return w.corner > 0 or w.frobenius > 0 or w.transfer > 0
+
+    def __call__(self, model: nn.Module, batch: Batch) -> dict[str, Tensor]:
+        out = forward_pair(model, batch)
+        det, desc = self.direct(out, batch)
+        w = self.weights
+        total = w.detector * det + w.descriptor * desc
+        parts = {"detector": det.detach(), "descriptor": desc.detach()}
+        if self.needs_pipeline:
+            size = tuple(batch["source"].shape[-2:])
+            gt = batch["homography"].float()
+            src, tgt = _halves(out)
+            est = self.pipeline(src, tgt, size, gt)
+            task = {
+                "corner": corner_loss(est.homography, gt, size, c=self.welsch, mask=est.ok),
+                "frobenius": frobenius_loss(est.homography, gt, size, c=self.welsch, mask=est.ok),
+                "transfer": transfer_loss(gt, est.src_points, est.dst_points, size, c=self.welsch),
+            }
+            for name, value in task.items():
+                weight = getattr(w, name)
+                if weight > 0:
+                    total = total + weight * value
+                parts[name] = value.detach()
+        return {"total": total, **parts}
+
+
+class ValidationRegistration:
+    """Per-pair mean corner error of the weighted pipeline on validation pairs (no ground truth
+    enters the estimate; it only scores it)."""
+
+    def __init__(self, params: Params) -> None:
+        p, r = params.finetune.pipeline, params.finetune.validation.ransac
+        self.pipeline = WeightedPipeline(
+            p.temperature, r.threshold, r.confidence, r.max_iters, p.window, r.seed
+        )
+        self.success_px = params.finetune.validation.success_px
+
+    def __call__(self, model: nn.Module, batch: Batch) -> dict[str, Tensor]:
+        size = tuple(batch["source"].shape[-2:])
+        src, tgt = _halves(forward_pair(model, batch))
+        est = self.pipeline(
+            {k: v.float() for k, v in src.items()}, {k: v.float() for k, v in tgt.items()}, size
+        )
+        return {"ace": mean_corner_error(est.homography, batch["homography"], size, est.ok)}
+
+    def summarise(self, per_pair: dict[str, Tensor]) -> dict[str, float]:
+        ace = per_pair["ace"]
+        return {
+            "success": float((ace < self.success_px).double().mean()),
+            "ace_median": float(ace.median()),
+        }
+
+
+def finetune(
+    params: Params,
+    variant: str,
+    init: Path,
+    split: Split,
+    checkpoint: Path,
+    live_dir: Path,
+    best: Path,
+) -> tuple[MultiPoint, FitResult]:
+    """Fine-tune one variant from its pretrained network; the best epoch's weights go to
+    ``best`` (by validation registration success, the pretrained network included)."""
+    cfg = params.finetune.train
+    torch.manual_seed(cfg.seed)
+    model = load_model(init).train()
+    validation = ValidationRegistration(params)
+    run_config = {
+        "stage": f"finetune@{variant}",
+        "init": str(init),
+        "init_bytes": init.stat().st_size,
+        "augment": params.augment.model_dump(),
+        "loss": params.loss.model_dump(),
+        "finetune": params.finetune.model_dump(exclude={"variants"}),
+        "variant": params.finetune.variants[variant].model_dump(),
+        "train_keys": split.train.keys,
+        "val_keys": split.val.keys,
+    }
+    result = fit(
+        model,
+        FinetuneLoss(params, variant),
+        training_pairs(split.train, params.augment, cfg.seed),
+        training_pairs(split.val, params.augment, cfg.seed + 1),
+        cfg,
+        checkpoint,
+        live_dir,
+        run_config,
+        model.config,
+        metric_fn=validation,
+        monitor=("val/success", "max"),
+        summarise=validation.summarise,
+        best=best,
+    )
+    return model, result

@@ -1,0 +1,194 @@
+"""Registration pipelines on the dense outputs of a learned feature network.
+
+Both take the network's output dicts {"logits": (B, 65, Hc, Wc), "descriptors": (B, D, Hc, Wc)}
+of a source and a target image and return an :class:`Estimate`. They share keypoint extraction
+and soft matching (:func:`extract_and_match`) and differ in outlier rejection:
+
+- :class:`DifferentiablePipeline` (training) scores matches with the soft inlier score s_I of
+  their error under the ground-truth homography;
+- :class:`WeightedPipeline` (inference) runs RANSAC whose samples are drawn in proportion to
+  s_K s_K s_M and sets s_I = 1 for its inliers, 0 otherwise.
+
+Both end with the weighted DLT, weights s_K(src) s_K(pseudo-target) s_M s_I.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from xspec.model.network import logits_to_heatmap
+from xspec.registration.estimate import inlier_score, transform_points, weighted_dlt
+from xspec.registration.extract import Keypoints, extract_keypoints
+from xspec.registration.match import Matches, soft_match
+from xspec.registration.ransac import weighted_ransac_batch
+
+
+@dataclass
+class Estimate:
+    """Registration of a batch of B pairs with N matches each.
+
+    Attributes:
+        homography: (B, 3, 3) source -> target pixels, H[2, 2] = 1 (identity where failed).
+        ok: (B,) bool; False is a recorded failure.
+        src_points: (B, N, 2) source keypoints.
+        dst_points: (B, N, 2) pseudo-targets.
+        weights: (B, N) the DLT weights used.
+        match_scores: (B, N) s_M.
+        inliers: (B, N) float: s_I in training, 0/1 in inference.
+    """
+
+    homography: Tensor
+    ok: Tensor
+    src_points: Tensor
+    dst_points: Tensor
+    weights: Tensor
+    match_scores: Tensor
+    inliers: Tensor
+
+
+def extract_and_match(
+    src_out: dict[str, Tensor],
+    tgt_out: dict[str, Tensor],
+    image_size: tuple[int, int],
+    temperature: float = 0.01,
+    window: int = 8,
+) -> tuple[Keypoints, Matches]:
+    """Soft-argmax keypoints of both images and the pseudo-target of every source keypoint.
+
+    Args:
+        src_out, tgt_out: network outputs {"logits": (B, 65, Hc, Wc), "descriptors":
+            (B, D, Hc, Wc)}.
+        image_size: (H, W) = (8 Hc, 8 Wc).
+
+    Returns:
+        source :class:`Keypoints` (B, N) and their :class:`Matches` (B, N).
+    """
+    _check_size(src_out, image_size)
+    _check_size(tgt_out, image_size)
+    src = extract_keypoints(src_out["logits"], src_out["descriptors"], window)
+    tgt = extract_keypoints(tgt_out["logits"], tgt_out["descriptors"], window)
+    heatmap_t = logits_to_heatmap(tgt_out["logits"])
+    matches = soft_match(src, tgt, heatmap_t, tgt_out["descriptors"], image_size, temperature)
+    return src, matches
+
+
+def _check_size(out: dict[str, Tensor], image_size: tuple[int, int]) -> None:
+    hc, wc = out["logits"].shape[-2:]
+    if (8 * hc, 8 * wc) != tuple(image_size):
+        raise ValueError(
+            f"registration: image_size {tuple(image_size)} does not match logits of "
+            f"{hc} x {wc} cells ({8 * hc} x {8 * wc} pixels)"
+        )
+
+
+class DifferentiablePipeline:
+    """Training pipeline: soft inlier scores from the ground-truth homography, weighted DLT.
+
+    Args:
+        temperature: soft-matching temperature tau.
+        inlier_threshold: a, the error (pixels) at which s_I = 1/2.
+        inlier_sharpness: b, the sharpness of s_I.
+        window: keypoint extraction window in pixels.
+    """
+
+    def __init__(
+        self,
+        temperature: float = 0.01,
+        inlier_threshold: float = 50.0,
+        inlier_sharpness: float = 5.0,
+        window: int = 8,
+    ) -> None:
+        self.temperature = temperature
+        self.inlier_threshold = inlier_threshold
+        self.inlier_sharpness = inlier_sharpness
+        self.window = window
+
+    def __call__(
+        self,
+        src_out: dict[str, Tensor],
+        tgt_out: dict[str, Tensor],
+        image_size: tuple[int, int],
+        gt_homography: Tensor,
+    ) -> Estimate:
+        """Differentiable estimate of the (B, 3, 3) source -> target homography."""
+        src, matches = extract_and_match(
+            src_out, tgt_out, image_size, self.temperature, self.window
+        )
+        warped = transform_points(gt_homography.to(src.points), src.points)
+        err = (warped - matches.points).square().sum(dim=-1).add(1e-12).sqrt()
+        s_i = inlier_score(err, self.inlier_threshold, self.inlier_sharpness)
+        weights = src.scores * matches.scores * matches.match_scores * s_i
+        homography, ok = weighted_dlt(src.points, matches.points, weights)
+        return Estimate(
+            homography, ok, src.points, matches.points, weights, matches.match_scores, s_i
+        )
+
+
+class WeightedPipeline:
+    """Inference pipeline: RANSAC with weighted sampling, then the weighted DLT of its inliers.
+
+    Each pair's RANSAC has its own generator seeded with ``seed``, so results depend only on
+    the pair and the seed. Runs without autograd.
+
+    Args:
+        temperature: soft-matching temperature tau.
+        ransac_threshold: inlier threshold on the reprojection error, in pixels.
+        confidence: RANSAC confidence of the adaptive stopping.
+        max_iters: most RANSAC hypotheses per pair.
+        window: keypoint extraction window in pixels.
+        seed: seed of the RANSAC sampling.
+        batch_hypotheses: RANSAC hypotheses solved at once.
+    """
+
+    def __init__(
+        self,
+        temperature: float = 0.01,
+        ransac_threshold: float = 3.0,
+        confidence: float = 0.999,
+        max_iters: int = 2000,
+        window: int = 8,
+        seed: int = 0,
+        batch_hypotheses: int = 256,
+    ) -> None:
+        self.temperature = temperature
+        self.ransac_threshold = ransac_threshold
+        self.confidence = confidence
+        self.max_iters = max_iters
+        self.window = window
+        self.seed = seed
+        self.batch_hypotheses = batch_hypotheses
+
+    @torch.no_grad()
+    def __call__(
+        self,
+        src_out: dict[str, Tensor],
+        tgt_out: dict[str, Tensor],
+        image_size: tuple[int, int],
+    ) -> Estimate:
+        """Estimate of the (B, 3, 3) source -> target homography, without ground truth."""
+        src, matches = extract_and_match(
+            src_out, tgt_out, image_size, self.temperature, self.window
+        )
+        sample_weights = src.scores * matches.scores * matches.match_scores
+        _, inliers, ransac_ok, _ = weighted_ransac_batch(
+            src.points,
+            matches.points,
+            sample_weights,
+            self.ransac_threshold,
+            self.confidence,
+            self.max_iters,
+            self.seed,
+            self.batch_hypotheses,
+        )
+        s_i = inliers.to(sample_weights.dtype)
+        weights = sample_weights * s_i
+        homography, ok = weighted_dlt(src.points, matches.points, weights)
+        ok = ok & ransac_ok
+        eye = torch.eye(3, dtype=homography.dtype, device=homography.device)
+        homography = torch.where(ok[:, None, None], homography, eye)
+        return Estimate(
+            homography, ok, src.points, matches.points, weights, matches.match_scores, s_i
+        )
