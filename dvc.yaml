@@ -127,3 +127,39 @@ stages:
         - dvclive/finetune/${key}/plots/metrics:
             cache: false
             x: step
+
+  evaluate:
+    foreach: ${evaluate.methods}
+    do:
+      cmd: >-
+        python stages/evaluate.py --params params.yaml --method ${key} --split data/split.json
+        --out results/evaluate/${key} --summary metrics/evaluate/${key}.json
+      deps:
+        - stages/evaluate.py
+        - xspec/evaluate.py
+        - xspec/methods
+        - xspec/registration
+        - xspec/feature_metrics.py
+        - xspec/metrics.py
+        - xspec/model/network.py
+        - xspec/model/io.py
+        - xspec/data/homography.py
+        - xspec/data/hdf5.py
+        - xspec/params.py
+        - data/split.json
+        - ${data.test_images}
+        - ${item.source}
+      params:
+        - evaluate.seed
+        - evaluate.source_spectrum
+        - evaluate.max_pairs
+        - evaluate.homography
+        - evaluate.classical
+        - evaluate.weighted
+        - evaluate.thresholds
+        - evaluate.methods.${key}
+      outs:
+        - results/evaluate/${key}
+      metrics:
+        - metrics/evaluate/${key}.json:
+            cache: false

@@ -53,3 +53,36 @@ finetune:
     frobenius: {init: multipoint_w, loss: {frobenius: 1.0, descriptor: 1.0, detector: 1.0}}
     transfer_corner: {init: multipoint_w, loss: {transfer: 1.0, corner: 1.0, descriptor: 1.0, detector: 1.0}}
     transfer_frobenius: {init: multipoint_w, loss: {transfer: 1.0, frobenius: 1.0, descriptor: 1.0, detector: 1.0}}
+
+evaluate:
+  seed: 0
+  source_spectrum: thermal
+  max_pairs: null           # null: the whole test set
+  homography: {perspective: 0.2, scaling: 0.2, rotation: 1.5708, translation_overflow: 0.05, patch_ratio: 0.85}
+  classical:                # OpenCV RANSAC + Levenberg-Marquardt on the inliers
+    threshold: 3.0
+    confidence: 0.999
+    max_iters: 2000
+    seed: 0
+  weighted:
+    temperature: 0.01
+    window: 8
+    ransac: {threshold: 6.0, confidence: 0.999, max_iters: 2000, seed: 0}  # 3 px at 240x320, scaled x2 to 512x640
+  thresholds:
+    success_px: [2.0, 5.0, 10.0, 25.0]
+    correct_px: 3.0
+    repeatability_px: 3.0
+  methods:
+    sift: {kind: sift, source: xspec/methods/sift.py, pipelines: [classical]}
+    orb: {kind: orb, source: xspec/methods/orb.py, pipelines: [classical]}
+    lghd: {kind: lghd, source: xspec/methods/lghd.py, pipelines: [classical]}
+    superpoint: {kind: superpoint, source: xspec/methods/superpoint.py, pipelines: [classical], options: {weights: null}}
+    multipoint: {kind: learned, source: models/finetune/multipoint.pt, pipelines: [classical, weighted]}
+    base: {kind: learned, source: models/finetune/base.pt, pipelines: [classical, weighted]}
+    transfer: {kind: learned, source: models/finetune/transfer.pt, pipelines: [classical, weighted]}
+    corner: {kind: learned, source: models/finetune/corner.pt, pipelines: [weighted]}
+    frobenius: {kind: learned, source: models/finetune/frobenius.pt, pipelines: [weighted]}
+    transfer_corner: {kind: learned, source: models/finetune/transfer_corner.pt, pipelines: [weighted]}
+    transfer_frobenius: {kind: learned, source: models/finetune/transfer_frobenius.pt, pipelines: [weighted]}
+    multipoint_t5e_3: {kind: learned, source: models/finetune/multipoint.pt, pipelines: [classical], options: {threshold: 0.005}}
+    multipoint_t1_5e_3: {kind: learned, source: models/finetune/multipoint.pt, pipelines: [classical], options: {threshold: 0.0015}}

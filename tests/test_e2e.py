@@ -38,8 +38,9 @@ def _copy_project(dest: Path) -> Path:
         text=True,
         check=True,
     ).stdout.split()
+    generated = ("data/", "models/", "results/")  # DVC outputs of a local run, not in a clone
     for rel in files:
-        if (ROOT / rel).is_file():
+        if (ROOT / rel).is_file() and not rel.startswith(generated):
             (dest / rel).parent.mkdir(parents=True, exist_ok=True)
             shutil.copy2(ROOT / rel, dest / rel)
     shutil.copy2(ROOT / "tests/params.tiny.yaml", dest / "params.yaml")
@@ -147,6 +148,21 @@ def test_real_data_source_generates_nothing(project: Path, write_dataset, tmp_pa
     split = read_split(real / "data/split.json")
     assert split.source == "multipoint" and split.train.images == str(train[0])
     assert len(split.train.keys) + len(split.val.keys) == 6 and len(split.test.keys) == 2
+
+
+def test_repro_evaluates_every_method(project: Path) -> None:
+    evaluate = yaml.safe_load((project / "params.yaml").read_text())["evaluate"]
+    n_test = len(read_split(project / "data/split.json").test.keys)
+    for name, spec in evaluate["methods"].items():
+        summary = json.loads((project / f"metrics/evaluate/{name}.json").read_text())
+        if spec["kind"] == "superpoint" and not spec.get("options", {}).get("weights"):
+            assert "no weights file" in summary["not_run"] and "classical" not in summary
+            continue
+        rows = (project / f"results/evaluate/{name}/registration.csv").read_text().splitlines()
+        assert len(rows) == 1 + n_test * len(spec["pipelines"])
+        for pipeline in spec["pipelines"]:
+            assert summary[pipeline]["pairs"] == n_test
+            assert 0.0 <= summary[pipeline]["success@10"] <= 1.0
 
 
 def test_exp_run_set_param_reruns_only_that_variant(project: Path) -> None:

@@ -277,6 +277,67 @@ class PretrainParams(Section):
     variants: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], PretrainVariant]
 
 
+MethodKind = Literal["sift", "orb", "lghd", "superpoint", "learned"]
+
+
+class EvaluateMethod(Section):
+    """One method of the evaluation (stage evaluate@<name>).
+
+    ``source`` is the file that defines the method's features, a DVC dependency of the stage:
+    the checkpoint for ``learned``, the implementing module for a baseline. ``options`` go to
+    ``xspec.methods.get_method`` (e.g. ``threshold`` of a learned detector, ``weights`` of
+    SuperPoint).
+    """
+
+    kind: MethodKind
+    source: str
+    pipelines: Annotated[list[Literal["classical", "weighted"]], Field(min_length=1)]
+    options: dict[str, float | int | str | None] = {}
+
+    @model_validator(mode="after")
+    def _weighted_needs_dense_maps(self) -> EvaluateMethod:
+        if "weighted" in self.pipelines and self.kind != "learned":
+            raise ValueError(
+                f"pipelines = {self.pipelines}: the weighted pipeline needs a learned method's "
+                f"dense maps, {self.kind!r} has none"
+            )
+        return self
+
+
+class WeightedEvalParams(Section):
+    """The weighted pipeline at test time (512x640 images)."""
+
+    temperature: Annotated[float, Field(gt=0.0)] = 0.01
+    window: PositiveInt = 8
+    ransac: RansacParams = RansacParams()
+
+
+class EvalThresholds(Section):
+    """Every threshold of the metrics, printed in the report."""
+
+    success_px: Annotated[list[Annotated[float, Field(gt=0.0)]], Field(min_length=1)] = [
+        2.0,
+        5.0,
+        10.0,
+        25.0,
+    ]
+    correct_px: Annotated[float, Field(gt=0.0)] = 3.0  # a match or a repeated keypoint
+    repeatability_px: Annotated[float, Field(gt=0.0)] = 3.0
+
+
+class EvaluateParams(Section):
+    """The test protocol and every method evaluated on it (stages evaluate@<method>)."""
+
+    seed: Seed = 0
+    source_spectrum: Literal["thermal", "optical"] = "thermal"  # the unwarped image of a pair
+    max_pairs: PositiveInt | None = None  # None: the whole test set
+    homography: HomographyParams = HomographyParams()
+    classical: RansacParams = RansacParams()
+    weighted: WeightedEvalParams = WeightedEvalParams()
+    thresholds: EvalThresholds = EvalThresholds()
+    methods: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], EvaluateMethod]
+
+
 class Params(Section):
     """The whole ``params.yaml``."""
 
@@ -288,6 +349,7 @@ class Params(Section):
     loss: LossParams = LossParams()
     pretrain: PretrainParams
     finetune: FinetuneParams
+    evaluate: EvaluateParams
 
     @model_validator(mode="after")
     def _finetune_inits_exist(self) -> Params:

@@ -1,0 +1,155 @@
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from xspec.data.calibrate import random_homography
+from xspec.data.homography import warp_points
+from xspec.data.synthetic import FlightConditions, render_pair
+from xspec.metrics import mean_corner_error
+from xspec.registration.classical import (
+    ClassicalResult,
+    classical_register,
+    mutual_nearest_neighbours,
+)
+
+HEIGHT, WIDTH = 256, 320
+FLIGHT = FlightConditions("t", 12.0, "test", 1)
+
+
+def _uint8(image: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(image * 255.0), 0, 255).astype(np.uint8)
+
+
+def _features(detector, image: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+    keypoints, desc = detector.detectAndCompute(image, None)
+    return np.array([k.pt for k in keypoints], np.float64).reshape(-1, 2), desc
+
+
+def _visible_pair(seed: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(source uint8, target uint8, H source -> target) of a visible image and its warp."""
+    optical = render_pair(seed, FLIGHT, HEIGHT, WIDTH).optical
+    H = random_homography(np.random.default_rng(seed), HEIGHT, WIDTH)
+    warped = cv2.warpPerspective(optical, H, (WIDTH, HEIGHT), flags=cv2.INTER_LINEAR)
+    return _uint8(optical), _uint8(warped), H
+
+
+def _ace(result: ClassicalResult, H: np.ndarray) -> float:
+    estimate = result.homography if result.ok else np.eye(3)
+    ace = mean_corner_error(
+        torch.from_numpy(estimate)[None],
+        torch.from_numpy(H)[None],
+        (HEIGHT, WIDTH),
+        torch.tensor([result.ok]),
+    )
+    return ace.item()
+
+
+class TestMutualNearestNeighbours:
+    def test_float_known_answer(self):
+        desc_s = np.array([[0.0, 0.0], [1.0, 0.0], [5.0, 5.0]], np.float32)
+        desc_t = np.array([[1.1, 0.0], [0.0, 0.2], [9.0, 9.0], [8.0, 8.0]], np.float32)
+        matches, distances = mutual_nearest_neighbours(desc_s, desc_t, binary=False)
+        # source 2's nearest is target 3, whose nearest is source 2: mutual; target 2 is not.
+        assert matches.tolist() == [[0, 1], [1, 0], [2, 3]]
+        assert matches.dtype == np.int64
+        np.testing.assert_allclose(distances, [0.2, 0.1, np.hypot(3.0, 3.0)], rtol=1e-6)
+
+    def test_not_mutual_dropped(self):
+        desc_s = np.array([[0.0], [0.1]], np.float32)
+        desc_t = np.array([[0.05]], np.float32)
+        matches, _ = mutual_nearest_neighbours(desc_s, desc_t)
+        assert len(matches) == 1
+
+    def test_hamming_on_orb(self):
+        source, target, H = _visible_pair(3)
+        orb = cv2.ORB_create(500)
+        kp_s, desc_s = _features(orb, source)
+        kp_t, desc_t = _features(orb, target)
+        matches, distances = mutual_nearest_neighbours(desc_s, desc_t, binary=True)
+        assert len(matches) > 20
+        assert np.all(distances == np.round(distances)) and distances.max() <= 256
+        # the Hamming distance of the first match, by hand
+        bits = np.unpackbits(desc_s[matches[0, 0]] ^ desc_t[matches[0, 1]]).sum()
+        assert distances[0] == bits
+        # both directions agree: each source and target index appears once
+        assert len(np.unique(matches[:, 0])) == len(np.unique(matches[:, 1])) == len(matches)
+        error = np.linalg.norm(warp_points(H, kp_s[matches[:, 0]]) - kp_t[matches[:, 1]], axis=1)
+        assert np.mean(error < 3.0) > 0.3
+
+    def test_empty(self):
+        matches, distances = mutual_nearest_neighbours(
+            np.zeros((0, 8), np.float32), np.ones((3, 8), np.float32)
+        )
+        assert matches.shape == (0, 2) and distances.shape == (0,)
+
+    def test_binary_needs_uint8(self):
+        with pytest.raises(ValueError, match="uint8"):
+            mutual_nearest_neighbours(np.zeros((2, 4)), np.zeros((2, 4)), binary=True)
+
+
+class TestClassicalRegister:
+    def test_sift_visible_pairs(self):
+        sift = cv2.SIFT_create()
+        errors = []
+        for seed in range(8):
+            source, target, H = _visible_pair(seed)
+            kp_s, desc_s = _features(sift, source)
+            kp_t, desc_t = _features(sift, target)
+            result = classical_register(kp_s, desc_s, kp_t, desc_t)
+            if result.ok:
+                assert result.homography.shape == (3, 3)
+                assert result.homography[2, 2] == pytest.approx(1.0)
+                assert result.inliers.shape == (result.n_matches,)
+                assert result.n_inliers >= 4
+            errors.append(_ace(result, H))
+        assert np.mean(np.array(errors) < 2.0) >= 7 / 8, errors
+
+    def test_deterministic(self):
+        sift = cv2.SIFT_create()
+        source, target, _ = _visible_pair(1)
+        kp_s, desc_s = _features(sift, source)
+        kp_t, desc_t = _features(sift, target)
+        a = classical_register(kp_s, desc_s, kp_t, desc_t, seed=5)
+        b = classical_register(kp_s, desc_s, kp_t, desc_t, seed=5)
+        np.testing.assert_array_equal(a.homography, b.homography)
+        np.testing.assert_array_equal(a.inliers, b.inliers)
+
+    def test_constant_image_fails_cleanly(self):
+        sift = cv2.SIFT_create()
+        source, _, _ = _visible_pair(0)
+        blank = np.full((HEIGHT, WIDTH), 128, np.uint8)
+        kp_s, desc_s = _features(sift, source)
+        kp_t, desc_t = _features(sift, blank)
+        if desc_t is None:  # OpenCV gives None for no keypoints
+            desc_t = np.zeros((0, 128), np.float32)
+        result = classical_register(kp_s, desc_s, kp_t, desc_t)
+        assert not result.ok and result.homography is None
+        assert result.reason.startswith("fewer than 4 matches")
+        assert result.matches.shape == (0, 2) and result.inliers.shape == (0,)
+        assert np.isinf(_ace(result, np.eye(3)))
+
+    def test_no_consensus_fails_cleanly(self):
+        # Four matches, three of them collinear: no valid minimal sample.
+        kp = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [3.0, 3.0]])
+        desc = np.eye(4, dtype=np.float32)
+        result = classical_register(kp, desc, kp, desc)
+        assert not result.ok and result.reason
+        assert result.n_matches == 4
+
+    def test_orb_binary(self):
+        orb = cv2.ORB_create(1000)
+        source, target, H = _visible_pair(2)
+        kp_s, desc_s = _features(orb, source)
+        kp_t, desc_t = _features(orb, target)
+        result = classical_register(kp_s, desc_s, kp_t, desc_t, binary=True)
+        assert result.ok, result.reason
+        assert _ace(result, H) < 5.0
+
+    def test_mismatched_counts_raise(self):
+        with pytest.raises(ValueError, match="kp_s"):
+            classical_register(
+                np.zeros((3, 2)), np.zeros((4, 8)), np.zeros((4, 2)), np.zeros((4, 8))
+            )

@@ -1,0 +1,232 @@
+"""Standalone feature metrics of the classical pipeline, as SuperPoint and MultiPoint compute them.
+
+Per pair: repeatability, matching score and mean matching accuracy (MMA); over the dataset:
+mean average precision (mAP) of the matches ranked by descriptor distance; over the pairs:
+success rates of the registration error (ACE). Every distance threshold is an argument.
+
+Definitions (source image s, target image t of the same size, ground truth H mapping s -> t):
+
+- **Common valid area.** A source keypoint counts if ``H q_s`` lies inside the target image, a
+  target keypoint if ``H^-1 q_t`` lies inside the source image (:func:`points_inside`: rounds
+  to a pixel of the image).
+- **Repeatability** (SuperPoint's ``compute_repeatability``): a counted source keypoint is
+  repeated if some target detection lies within ``threshold`` of ``H q_s``; a counted target
+  keypoint is repeated if some warped source detection ``H q_s`` lies within ``threshold`` of
+  it. Both distances are measured in the target image, as SuperPoint does. Repeatability =
+  (repeated_s + repeated_t) / (counted_s + counted_t); nan if nothing is counted.
+- **Correct match**: ``||H q_s - q_t|| <= threshold`` (target pixels).
+- **Matching score** (SuperPoint's ``compute_matching_score``, both directions averaged):
+  ``(correct / counted_s + correct / counted_t) / 2``, i.e. correct matches divided by the
+  detections in the shared view, averaged over the two images. With mutual nearest neighbours
+  the correct matches are the same in both directions.
+- **MMA**: correct / reported matches.
+- **AP**: the matches ranked by ascending descriptor distance, AP = sum_k precision@k *
+  1[match k correct] / n_correct, recall relative to the number of correct matches among the
+  ranked ones (not to all possible correspondences). mAP pools the matches of all pairs into one
+  ranking ("over the dataset").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Sequence
+
+import numpy as np
+
+from xspec.data.homography import points_inside, warp_points
+
+SUCCESS_THRESHOLDS: tuple[float, ...] = (2.0, 5.0, 10.0, 25.0)
+
+
+def _points(points: np.ndarray, name: str) -> np.ndarray:
+    points = np.asarray(points, dtype=np.float64)
+    if points.size == 0:
+        return points.reshape(0, 2)
+    if points.ndim != 2 or points.shape[1] != 2:
+        raise ValueError(f"{name}: expected (N, 2) (x, y) points, got shape {points.shape}")
+    return points
+
+
+def _nearest_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(N, 2), (K, 2) -> (N,) distance from each point of a to its nearest point of b (inf if
+    b is empty)."""
+    if len(b) == 0:
+        return np.full(len(a), np.inf)
+    if len(a) == 0:
+        return np.zeros(0)
+    return np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)).min(axis=1)
+
+
+def shared_view(
+    kp_s: np.ndarray, kp_t: np.ndarray, H: np.ndarray, image_size: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Which keypoints lie in the common valid area of the two images.
+
+    Args:
+        kp_s: (N, 2) source keypoints (x, y).
+        kp_t: (K, 2) target keypoints (x, y).
+        H: (3, 3) ground truth source -> target.
+        image_size: (H, W) of both images.
+
+    Returns:
+        (N,) bool: ``H q_s`` inside the target; (K,) bool: ``H^-1 q_t`` inside the source.
+    """
+    kp_s, kp_t = _points(kp_s, "kp_s"), _points(kp_t, "kp_t")
+    H = np.asarray(H, np.float64)
+    inside_s = points_inside(warp_points(H, kp_s), image_size)
+    inside_t = points_inside(warp_points(np.linalg.inv(H), kp_t), image_size)
+    return inside_s, inside_t
+
+
+def repeatability(
+    kp_s: np.ndarray,
+    kp_t: np.ndarray,
+    H: np.ndarray,
+    image_size: tuple[int, int],
+    threshold: float = 3.0,
+) -> float:
+    """Share of detections in the common valid area with a counterpart within ``threshold`` px.
+
+    Args:
+        kp_s: (N, 2) source keypoints (x, y).
+        kp_t: (K, 2) target keypoints (x, y).
+        H: (3, 3) ground truth source -> target.
+        image_size: (H, W) of both images.
+        threshold: largest distance in target pixels to a counterpart.
+
+    Returns:
+        (repeated_s + repeated_t) / (counted_s + counted_t), nan if no keypoint is counted. A
+        counterpart may be any detection of the other image, counted or not (as SuperPoint).
+    """
+    kp_s, kp_t = _points(kp_s, "kp_s"), _points(kp_t, "kp_t")
+    inside_s, inside_t = shared_view(kp_s, kp_t, H, image_size)
+    n = int(inside_s.sum() + inside_t.sum())
+    if n == 0:
+        return float("nan")
+    warped_s = warp_points(np.asarray(H, np.float64), kp_s)
+    finite_s = warped_s[np.isfinite(warped_s).all(axis=1)]
+    repeated_s = _nearest_distance(warped_s[inside_s], kp_t) <= threshold
+    repeated_t = _nearest_distance(kp_t[inside_t], finite_s) <= threshold
+    return float((repeated_s.sum() + repeated_t.sum()) / n)
+
+
+def correct_matches(
+    kp_s: np.ndarray,
+    kp_t: np.ndarray,
+    matches: np.ndarray,
+    H: np.ndarray,
+    threshold: float = 3.0,
+) -> np.ndarray:
+    """Whether each match agrees with the ground truth: ``||H q_s - q_t|| <= threshold``.
+
+    Args:
+        kp_s: (N, 2) source keypoints (x, y).
+        kp_t: (K, 2) target keypoints (x, y).
+        matches: (M, 2) int (source index, target index).
+        H: (3, 3) ground truth source -> target.
+        threshold: largest reprojection error in target pixels.
+
+    Returns:
+        (M,) bool (False for a source point H maps to infinity).
+    """
+    kp_s, kp_t = _points(kp_s, "kp_s"), _points(kp_t, "kp_t")
+    matches = np.asarray(matches, np.int64).reshape(-1, 2)
+    if len(matches) == 0:
+        return np.zeros(0, bool)
+    projected = warp_points(np.asarray(H, np.float64), kp_s[matches[:, 0]])
+    error = np.linalg.norm(projected - kp_t[matches[:, 1]], axis=1)
+    with np.errstate(invalid="ignore"):
+        return error <= threshold
+
+
+def matching_score(correct: np.ndarray, n_s: int, n_t: int) -> float:
+    """Correct matches per detection in the shared view, averaged over the two images.
+
+    Args:
+        correct: (M,) bool, from :func:`correct_matches`.
+        n_s: number of source keypoints in the shared view (``shared_view(...)[0].sum()``).
+        n_t: number of target keypoints in the shared view (``shared_view(...)[1].sum()``).
+
+    Returns:
+        ``(c / max(n_s, 1) + c / max(n_t, 1)) / 2`` with c the number of correct matches (an
+        image with no detection in the shared view contributes 0, as in SuperPoint); nan if
+        neither image has one.
+    """
+    if n_s + n_t == 0:
+        return float("nan")
+    c = float(np.count_nonzero(correct))
+    return 0.5 * (c / max(n_s, 1) + c / max(n_t, 1))
+
+
+def mean_matching_accuracy(correct: np.ndarray) -> float:
+    """Correct / reported matches: (M,) bool -> float, nan if there is no match."""
+    correct = np.asarray(correct, bool).reshape(-1)
+    return float(correct.mean()) if len(correct) else float("nan")
+
+
+def average_precision(distances: np.ndarray, correct: np.ndarray) -> float:
+    """Area under the precision-recall curve of matches ranked by ascending distance.
+
+    AP = sum over ranks k of precision@k * 1[match k correct] / n_correct, recall relative to
+    the number of correct matches among the ranked ones. Ties keep the input order (stable sort).
+
+    Args:
+        distances: (M,) descriptor distances.
+        correct: (M,) bool.
+
+    Returns:
+        AP in [0, 1]; 0 if no match is correct; nan if there is no match.
+    """
+    distances = np.asarray(distances, np.float64).reshape(-1)
+    correct = np.asarray(correct, bool).reshape(-1)
+    if len(distances) != len(correct):
+        raise ValueError(f"{len(distances)} distances but {len(correct)} correctness flags")
+    if len(correct) == 0:
+        return float("nan")
+    ranked = correct[np.argsort(distances, kind="stable")]
+    n_correct = int(ranked.sum())
+    if n_correct == 0:
+        return 0.0
+    hits = np.cumsum(ranked)
+    precision = hits / np.arange(1, len(ranked) + 1)
+    return float(precision[ranked].sum() / n_correct)
+
+
+def mean_average_precision(
+    distances_all: Iterable[np.ndarray], correct_all: Iterable[np.ndarray]
+) -> float:
+    """AP of the matches of all pairs pooled into one ranking (mAP "over the dataset").
+
+    Args:
+        distances_all: per pair (M_i,) descriptor distances.
+        correct_all: per pair (M_i,) bool.
+
+    Returns:
+        :func:`average_precision` of the concatenation; nan if there is no match at all.
+    """
+    distances = [np.asarray(d, np.float64).reshape(-1) for d in distances_all]
+    correct = [np.asarray(c, bool).reshape(-1) for c in correct_all]
+    if len(distances) != len(correct):
+        raise ValueError(f"{len(distances)} pairs of distances but {len(correct)} of flags")
+    if not distances:
+        return float("nan")
+    return average_precision(np.concatenate(distances), np.concatenate(correct))
+
+
+def success_rates(
+    ace: np.ndarray, thresholds: Sequence[float] = SUCCESS_THRESHOLDS
+) -> dict[float, float]:
+    """Share of pairs with ACE below each threshold.
+
+    Args:
+        ace: (P,) mean corner errors in pixels; inf (or nan) is a failure, counted, never dropped.
+        thresholds: the pixel thresholds eps.
+
+    Returns:
+        {eps: share of pairs with ace < eps}; nan shares if there is no pair.
+    """
+    ace = np.asarray(ace, np.float64).reshape(-1)
+    with np.errstate(invalid="ignore"):
+        return {
+            float(eps): float((ace < eps).mean()) if len(ace) else float("nan")
+            for eps in thresholds
+        }

@@ -1,0 +1,86 @@
+"""Our learned features: a MultiPoint checkpoint (MultiPoint, MultiPoint-W, fine-tuned variants).
+
+Classical-pipeline keypoints are the heatmap's NMS peaks at or above the detection threshold
+(1.5e-2 by default, as in MultiPoint); ``Features.dense`` keeps the raw network outputs for the
+differentiable and weighted pipelines.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from xspec.errors import UserError
+from xspec.methods.base import (
+    Features,
+    check_detection,
+    check_image,
+    check_max_keypoints,
+    heatmap_keypoints,
+)
+from xspec.model.io import load_model
+from xspec.model.network import CELL, logits_to_heatmap, sample_descriptors
+
+
+class Learned:
+    """A MultiPoint checkpoint as a feature method.
+
+    Args:
+        checkpoint: weights or training checkpoint written by ``xspec.model.io``.
+        threshold: heatmap detection threshold.
+        nms_radius: non-maximum suppression radius in pixels.
+        max_keypoints: keep the strongest; None keeps all.
+        border: keypoints closer than this to the image border are dropped (0 keeps all).
+        device: torch device for the network.
+        name: the method's name in results (default "learned").
+
+    Raises:
+        CheckpointError (a UserError): the checkpoint is missing or not a MultiPoint checkpoint.
+    """
+
+    def __init__(
+        self,
+        checkpoint: str | Path,
+        threshold: float = 1.5e-2,
+        nms_radius: int = 4,
+        max_keypoints: int | None = None,
+        border: int = 0,
+        device: str = "cpu",
+        name: str = "learned",
+    ) -> None:
+        check_detection(threshold, nms_radius, border, "learned")
+        self.threshold, self.nms_radius, self.border = float(threshold), nms_radius, border
+        self.max_keypoints = check_max_keypoints(max_keypoints, "learned")
+        self.device = torch.device(device)
+        self.model = load_model(checkpoint, map_location=self.device).eval()
+        self.name = name
+
+    def __call__(self, image: np.ndarray) -> Features:
+        """(H, W) float32 in [0, 1], H and W multiples of 8 -> Features with (N, D) float32
+        descriptors and dense {"logits": (1, 65, H/8, W/8), "descriptors": (1, D, H/8, W/8)}
+        (on the method's device)."""
+        image = check_image(image, self.name)
+        height, width = image.shape
+        if height % CELL or width % CELL:
+            raise UserError(
+                f"{self.name}: image of shape {image.shape}: height and width must be "
+                f"multiples of {CELL}"
+            )
+        tensor = torch.from_numpy(image).to(self.device)[None, None]
+        with torch.inference_mode():
+            out = self.model(tensor)
+            heatmap = logits_to_heatmap(out["logits"])[0]
+            points, scores = heatmap_keypoints(
+                heatmap, self.threshold, self.nms_radius, self.border, self.max_keypoints
+            )
+            descriptors = sample_descriptors(out["descriptors"], points[None], (height, width))[0]
+        # Clones made outside inference mode are ordinary tensors, usable by any later code.
+        dense = {"logits": out["logits"].clone(), "descriptors": out["descriptors"].clone()}
+        return Features(
+            keypoints=points.cpu().numpy(),
+            scores=scores.float().cpu().numpy(),
+            descriptors=descriptors.float().cpu().numpy(),
+            dense=dense,
+        )

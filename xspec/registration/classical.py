@@ -1,0 +1,183 @@
+"""The classical registration pipeline: mutual nearest neighbours, RANSAC, LM refinement.
+
+Used for every feature method (handcrafted and learned): discrete keypoints and descriptors of a
+source and a target image in, a source -> target homography (or a recorded failure) out.
+OpenCV's ``findHomography`` with ``cv2.RANSAC`` does both the robust estimate and the
+Levenberg-Marquardt refinement of the reprojection error on the RANSAC inliers.
+
+Shapes: N source and K target keypoints, D descriptor size (bytes for binary descriptors),
+M matches. Points are (x, y) pixels; homographies map source pixels to target pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+MIN_MATCHES = 4  # a homography has 8 degrees of freedom: four point correspondences
+
+
+@dataclass(frozen=True)
+class ClassicalResult:
+    """Outcome of :func:`classical_register` on one pair.
+
+    Attributes:
+        homography: (3, 3) float64 source -> target, ``H[2, 2] == 1``; None on failure.
+        ok: whether a homography was estimated.
+        reason: "" on success, else why it failed.
+        matches: (M, 2) int64 (source index, target index) of the mutual nearest neighbours,
+            sorted by source index.
+        distances: (M,) float64 descriptor distances of those matches (L2, or Hamming bits).
+        inliers: (M,) bool RANSAC inliers (all False on failure).
+    """
+
+    homography: np.ndarray | None
+    ok: bool
+    reason: str
+    matches: np.ndarray
+    distances: np.ndarray
+    inliers: np.ndarray
+
+    @property
+    def n_matches(self) -> int:
+        return len(self.matches)
+
+    @property
+    def n_inliers(self) -> int:
+        return int(self.inliers.sum())
+
+
+def _empty_matches() -> tuple[np.ndarray, np.ndarray]:
+    return np.zeros((0, 2), np.int64), np.zeros(0, np.float64)
+
+
+def _check_descriptors(desc: np.ndarray, binary: bool, name: str) -> np.ndarray:
+    desc = np.asarray(desc)
+    if desc.ndim != 2:
+        raise ValueError(f"{name}: expected (N, D) descriptors, got shape {desc.shape}")
+    if binary:
+        if desc.dtype != np.uint8:
+            raise ValueError(f"{name}: binary descriptors must be packed uint8, got {desc.dtype}")
+        return np.ascontiguousarray(desc)
+    return np.ascontiguousarray(desc, dtype=np.float32)
+
+
+def mutual_nearest_neighbours(
+    desc_s: np.ndarray, desc_t: np.ndarray, binary: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
+    """Pairs of descriptors that are each other's nearest neighbour.
+
+    Args:
+        desc_s: (N, D) source descriptors: float (L2 distance) or, with ``binary``, packed uint8
+            bit strings as ORB's (Hamming distance).
+        desc_t: (K, D) target descriptors, same kind and D.
+        binary: Hamming instead of L2.
+
+    Returns:
+        (M, 2) int64 (source, target) indices sorted by source index, and (M,) float64
+        distances (L2 norm, not squared; Hamming: number of differing bits).
+    """
+    desc_s = _check_descriptors(desc_s, binary, "desc_s")
+    desc_t = _check_descriptors(desc_t, binary, "desc_t")
+    if len(desc_s) == 0 or len(desc_t) == 0:
+        return _empty_matches()
+    if desc_s.shape[1] != desc_t.shape[1]:
+        raise ValueError(
+            f"descriptor sizes differ: source {desc_s.shape[1]}, target {desc_t.shape[1]}"
+        )
+    matcher = cv2.BFMatcher(cv2.NORM_HAMMING if binary else cv2.NORM_L2, crossCheck=True)
+    found = matcher.match(desc_s, desc_t)
+    if not found:
+        return _empty_matches()
+    matches = np.array([(m.queryIdx, m.trainIdx) for m in found], np.int64)
+    distances = np.array([m.distance for m in found], np.float64)
+    order = np.argsort(matches[:, 0], kind="stable")
+    return matches[order], distances[order]
+
+
+def _check_keypoints(kp: np.ndarray, desc: np.ndarray, name: str) -> np.ndarray:
+    kp = np.asarray(kp, dtype=np.float64)
+    if kp.size == 0:
+        kp = kp.reshape(0, 2)
+    if kp.ndim != 2 or kp.shape[1] != 2:
+        raise ValueError(f"{name}: expected (N, 2) (x, y) keypoints, got shape {kp.shape}")
+    if len(kp) != len(desc):
+        raise ValueError(f"{name}: {len(kp)} keypoints but {len(desc)} descriptors")
+    return kp
+
+
+def _failure(reason: str, matches: np.ndarray, distances: np.ndarray) -> ClassicalResult:
+    return ClassicalResult(None, False, reason, matches, distances, np.zeros(len(matches), bool))
+
+
+def classical_register(
+    kp_s: np.ndarray,
+    desc_s: np.ndarray,
+    kp_t: np.ndarray,
+    desc_t: np.ndarray,
+    binary: bool = False,
+    ransac_threshold: float = 3.0,
+    confidence: float = 0.999,
+    max_iters: int = 2000,
+    seed: int | None = 0,
+) -> ClassicalResult:
+    """Register a source image onto a target from their discrete features.
+
+    Mutual nearest-neighbour matching, then ``cv2.findHomography`` with RANSAC (reprojection
+    threshold in target pixels) and Levenberg-Marquardt refinement on the inliers. A hard pair
+    (too few keypoints or matches, no consensus, a degenerate model) never raises: it returns
+    ``ok=False`` with a reason. Malformed inputs (wrong shapes, counts or dtypes) do raise.
+
+    Args:
+        kp_s: (N, 2) source keypoints (x, y) in pixels.
+        desc_s: (N, D) source descriptors (float, or packed uint8 with ``binary``).
+        kp_t: (K, 2) target keypoints.
+        desc_t: (K, D) target descriptors.
+        binary: Hamming matching (ORB) instead of L2.
+        ransac_threshold: RANSAC inlier threshold in pixels.
+        confidence: RANSAC confidence, in (0, 1).
+        max_iters: largest number of RANSAC iterations.
+        seed: OpenCV's RNG seed set right before RANSAC, so the result is reproducible; None
+            leaves OpenCV's RNG as it is.
+
+    Returns:
+        :class:`ClassicalResult`.
+    """
+    desc_s = _check_descriptors(desc_s, binary, "desc_s")
+    desc_t = _check_descriptors(desc_t, binary, "desc_t")
+    kp_s = _check_keypoints(kp_s, desc_s, "kp_s")
+    kp_t = _check_keypoints(kp_t, desc_t, "kp_t")
+    matches, distances = mutual_nearest_neighbours(desc_s, desc_t, binary)
+    if len(matches) < MIN_MATCHES:
+        return _failure(
+            f"fewer than {MIN_MATCHES} matches ({len(matches)}; "
+            f"{len(kp_s)} source, {len(kp_t)} target keypoints)",
+            matches,
+            distances,
+        )
+    src = kp_s[matches[:, 0]].reshape(-1, 1, 2)
+    dst = kp_t[matches[:, 1]].reshape(-1, 1, 2)
+    if not (np.isfinite(src).all() and np.isfinite(dst).all()):
+        return _failure("non-finite keypoint coordinates", matches, distances)
+    if seed is not None:
+        cv2.setRNGSeed(int(seed))
+    try:
+        H, mask = cv2.findHomography(
+            src,
+            dst,
+            cv2.RANSAC,
+            ransacReprojThreshold=float(ransac_threshold),
+            maxIters=int(max_iters),
+            confidence=float(confidence),
+        )
+    except cv2.error as err:  # degenerate input OpenCV refuses rather than fails on
+        return _failure(f"findHomography failed: {err.err}", matches, distances)
+    if H is None or mask is None:
+        return _failure("RANSAC found no model", matches, distances)
+    H = np.asarray(H, np.float64)
+    if not np.isfinite(H).all() or abs(H[2, 2]) < 1e-12 or abs(np.linalg.det(H)) < 1e-12:
+        return _failure("degenerate homography", matches, distances)
+    inliers = mask.reshape(-1).astype(bool)
+    return ClassicalResult(H / H[2, 2], True, "", matches, distances, inliers)
