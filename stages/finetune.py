@@ -36,11 +36,9 @@ def main(argv: list[str] | None = None) -> int:
         raise UserError(
             f"{args.params}: finetune.variants has no {args.variant!r} (has {sorted(variants)})"
         )
-    processes = params.finetune.train.processes
-    if processes > 1 and "WORLD_SIZE" not in os.environ:
-        from torch.distributed.run import main as torchrun
+    from xspec.train import relaunch_with_torchrun
 
-        torchrun(["--standalone", f"--nproc-per-node={processes}", __file__, *argv])
+    if relaunch_with_torchrun(params.finetune.train.processes, __file__, argv):
         return 0
 
     from xspec.data.split import read_split

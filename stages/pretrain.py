@@ -14,13 +14,6 @@ from xspec.errors import UserError, reports_user_errors
 from xspec.params import load_params
 
 
-def _relaunch_under_torchrun(processes: int, argv: list[str]) -> int:
-    from torch.distributed.run import main as torchrun
-
-    torchrun(["--standalone", f"--nproc-per-node={processes}", __file__, *argv])
-    return 0
-
-
 @reports_user_errors
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
@@ -38,9 +31,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{args.params}: pretrain.variants has no {args.variant!r} "
             f"(has {sorted(params.pretrain.variants)})"
         )
-    processes = params.pretrain.train.processes
-    if processes > 1 and "WORLD_SIZE" not in os.environ:
-        return _relaunch_under_torchrun(processes, argv)
+    from xspec.train import relaunch_with_torchrun
+
+    if relaunch_with_torchrun(params.pretrain.train.processes, __file__, argv):
+        return 0
 
     from xspec.data.split import read_split
     from xspec.model.io import save_weights

@@ -68,6 +68,18 @@ class Distributed:
         return self.rank == 0
 
 
+def relaunch_with_torchrun(processes: int, script: str, argv: list[str]) -> bool:
+    """Run ``script argv`` under torchrun with ``processes`` workers, unless this process is
+    already one of them or one process is asked for. True if the job ran (this process should
+    then exit)."""
+    if processes <= 1 or "WORLD_SIZE" in os.environ:
+        return False
+    from torch.distributed.run import main as torchrun
+
+    torchrun(["--standalone", f"--nproc-per-node={processes}", script, *argv])
+    return True
+
+
 def init_distributed(device: torch.device) -> Distributed:
     """Join the torchrun process group if ``WORLD_SIZE > 1``: gloo on CPU, nccl on CUDA."""
     world = int(os.environ.get("WORLD_SIZE", "1"))
