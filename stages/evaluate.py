@@ -11,8 +11,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from xspec.errors import UserError, reports_user_errors
-from xspec.params import load_params
+from xspec.errors import reports_user_errors
+from xspec.params import load_params, pick
 
 
 @reports_user_errors
@@ -25,12 +25,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--summary", required=True, help="the summary JSON (DVC metrics)")
     args = parser.parse_args(argv)
     params = load_params(args.params)
-    methods = params.evaluate.methods
-    if args.method not in methods:
-        raise UserError(
-            f"{args.params}: evaluate.methods has no {args.method!r} (has {sorted(methods)})"
-        )
-    spec = methods[args.method]
+    spec = pick(params.evaluate.methods, args.method, "evaluate.methods", args.params)
 
     from xspec.data.split import read_split
     from xspec.evaluate import Rows, evaluate_method, protocol_pairs, summarise, write_rows

@@ -13,8 +13,8 @@ import os
 import sys
 from pathlib import Path
 
-from xspec.errors import UserError, reports_user_errors
-from xspec.params import load_params
+from xspec.errors import reports_user_errors
+from xspec.params import load_params, pick
 
 
 @reports_user_errors
@@ -31,11 +31,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--metrics", required=True, help="JSON of the best epoch's numbers")
     args = parser.parse_args(argv)
     params = load_params(args.params)
-    variants = params.finetune.variants
-    if args.variant not in variants:
-        raise UserError(
-            f"{args.params}: finetune.variants has no {args.variant!r} (has {sorted(variants)})"
-        )
+    pick(params.finetune.variants, args.variant, "finetune.variants", args.params)
     from xspec.train import relaunch_with_torchrun
 
     if relaunch_with_torchrun(params.finetune.train.processes, __file__, argv):

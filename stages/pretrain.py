@@ -10,8 +10,8 @@ import os
 import sys
 from pathlib import Path
 
-from xspec.errors import UserError, reports_user_errors
-from xspec.params import load_params
+from xspec.errors import reports_user_errors
+from xspec.params import load_params, pick
 
 
 @reports_user_errors
@@ -26,11 +26,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--live", required=True, help="dvclive folder")
     args = parser.parse_args(argv)
     params = load_params(args.params)
-    if args.variant not in params.pretrain.variants:
-        raise UserError(
-            f"{args.params}: pretrain.variants has no {args.variant!r} "
-            f"(has {sorted(params.pretrain.variants)})"
-        )
+    pick(params.pretrain.variants, args.variant, "pretrain.variants", args.params)
     from xspec.train import relaunch_with_torchrun
 
     if relaunch_with_torchrun(params.pretrain.train.processes, __file__, argv):

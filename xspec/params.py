@@ -8,13 +8,16 @@ Each stage calls it first, so a bad ``params.yaml`` fails before anything is wri
 from __future__ import annotations
 
 import re
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated, Any, Literal
+from typing import Annotated, Any, Literal, TypeVar
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from xspec.errors import UserError
+
+T = TypeVar("T")
 
 Probability = Annotated[float, Field(ge=0.0, le=1.0)]
 PositiveInt = Annotated[int, Field(gt=0)]
@@ -423,6 +426,14 @@ def validate_params(raw: Any, path: str | Path = "params.yaml") -> Params:
         return Params.model_validate(raw)
     except ValidationError as err:
         raise ParamsError(_describe(err, path)) from None
+
+
+def pick(entries: Mapping[str, T], name: str, key_path: str, path: str | Path) -> T:
+    """``entries[name]``, or a ParamsError naming the file, the key path and the known names
+    (a stage's ``--variant`` or ``--method`` that params.yaml does not define)."""
+    if name not in entries:
+        raise ParamsError(f"{path}: {key_path} has no {name!r} (has {sorted(entries)})")
+    return entries[name]
 
 
 def load_params(path: str | Path = "params.yaml") -> Params:
