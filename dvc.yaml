@@ -64,6 +64,7 @@ stages:
         - model
         - augment
         - pretrain.train
+        - pretrain.detector_prior
         - loss
         - pretrain.variants.${key}
       outs:
@@ -142,6 +143,7 @@ stages:
         - xspec/feature_metrics.py
         - xspec/metrics.py
         - xspec/model/network.py
+        - xspec/model/fold.py
         - xspec/model/io.py
         - xspec/data/homography.py
         - xspec/data/hdf5.py
@@ -151,6 +153,7 @@ stages:
         - ${item.source}
       params:
         - evaluate.seed
+        - evaluate.fast_inference
         - evaluate.source_spectrum
         - evaluate.max_pairs
         - evaluate.homography

@@ -84,6 +84,12 @@ pretrain:
     processes: 1            # > 1: DDP through torchrun
     patience: 0             # early stopping on validation loss; 0: off
     val_batches: 0
+  # Share of cells the untrained detector predicts a keypoint in: its last bias starts at the
+  # log prior (dustbin log(1 - p), each position log(p / 64)), as RetinaNet initialises its
+  # classifier. The labels fill about 2.7 % of the cells of a training crop. null: PyTorch's
+  # default (zero bias: a keypoint in 64 of 65 cells), which MultiPoint's long schedule can
+  # afford and 80 CPU steps cannot (README, "Pretraining").
+  detector_prior: 0.03
   variants:
     multipoint: {weighted_detector: false, descriptor: 1.0, detector: 1.0}
     multipoint_w: {weighted_detector: true, descriptor: 1.0, detector: 1.0}
@@ -128,6 +134,7 @@ evaluate:
   seed: 0
   source_spectrum: thermal
   max_pairs: null           # null: the whole test set
+  fast_inference: true      # learned methods: BatchNorm folded into the convolutions, channels-last (false: as trained)
   homography: {perspective: 0.2, scaling: 0.2, rotation: 1.5708, translation_overflow: 0.05, patch_ratio: 0.85}
   classical:                # OpenCV RANSAC + Levenberg-Marquardt on the inliers
     threshold: 3.0

@@ -34,7 +34,9 @@ def main(argv: list[str] | None = None) -> int:
     split = read_split(args.split)
     options = dict(spec.options)
     if spec.kind == "learned":
-        options.update(checkpoint=spec.source, name=args.method)
+        options.update(
+            checkpoint=spec.source, name=args.method, fast=params.evaluate.fast_inference
+        )
     try:
         method = get_method(spec.kind, **options)
     except MethodNotRun as err:

@@ -37,6 +37,7 @@ loss:
 
 pretrain:
   train: {seed: 0, epochs: 2, batch_size: 2, lr: 0.001, device: cpu, amp: none, channels_last: true, workers: 0, processes: 1, patience: 0, val_batches: 0}
+  detector_prior: 0.03
   variants:
     multipoint: {weighted_detector: false}
     multipoint_w: {weighted_detector: true}
@@ -58,6 +59,7 @@ evaluate:
   seed: 0
   source_spectrum: thermal
   max_pairs: null           # null: the whole test set
+  fast_inference: true
   homography: {perspective: 0.2, scaling: 0.2, rotation: 1.5708, translation_overflow: 0.05, patch_ratio: 0.85}
   classical:                # OpenCV RANSAC + Levenberg-Marquardt on the inliers
     threshold: 3.0

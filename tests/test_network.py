@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import math
 import re
 from pathlib import Path
 
@@ -20,6 +21,7 @@ from xspec.model import (
     sample_map,
     save_weights,
 )
+from xspec.model.network import DUSTBIN, init_detector_prior
 
 SMALL = 0.25
 
@@ -221,3 +223,23 @@ class TestCheckpoints:
     def test_missing_file_raises_naming_it(self, tmp_path: Path) -> None:
         with pytest.raises(ValueError, match="missing.pt"):
             load_model(tmp_path / "missing.pt")
+
+
+class TestDetectorPrior:
+    def test_logit_means_are_the_log_prior(self) -> None:
+        torch.manual_seed(0)
+        model = MultiPoint(width=0.25)
+        init_detector_prior(model, 0.03)
+        logits = model.train()(torch.rand(2, 1, 64, 96))["logits"]
+        # In training mode the last BatchNorm's output has exactly its bias as channel mean.
+        means = logits.mean(dim=(0, 2, 3))
+        expected = torch.tensor(math.log(0.97))
+        torch.testing.assert_close(means[DUSTBIN], expected, atol=1e-5, rtol=0)
+        torch.testing.assert_close(
+            means[:DUSTBIN], torch.full((64,), math.log(0.03 / 64)), atol=1e-5, rtol=0
+        )
+
+    def test_out_of_range(self) -> None:
+        for share in (0.0, 1.0, -0.1):
+            with pytest.raises(ValueError, match="keypoint_share"):
+                init_detector_prior(MultiPoint(width=0.25), share)

@@ -26,7 +26,12 @@ from xspec.registration import (
     zncc,
 )
 from xspec.registration.pipelines import extract_and_match
-from xspec.registration.ransac import weighted_ransac_batch
+from xspec.registration.ransac import (
+    PREVIEW_SIZE,
+    minimal_homographies,
+    reprojection_errors,
+    weighted_ransac_batch,
+)
 
 DOUBLE = torch.float64
 
@@ -326,6 +331,35 @@ def _ransac_problem(
     return h, src, dst, is_inlier
 
 
+class TestMinimalHomographies:
+    def test_exact_through_four_points(self) -> None:
+        h = _homography()
+        g = torch.Generator().manual_seed(0)
+        src = torch.rand(16, 4, 2, generator=g, dtype=DOUBLE) * torch.tensor([640.0, 512.0])
+        dst = transform_points(h[None].expand(16, -1, -1), src)
+        est, ok = minimal_homographies(src, dst)
+        assert est.shape == (16, 3, 3) and ok.all()
+        torch.testing.assert_close(est, h.expand(16, -1, -1), rtol=1e-7, atol=1e-9)
+
+    def test_collinear_samples_are_not_ok(self) -> None:
+        src = torch.tensor([[[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [0.0, 5.0]]], dtype=DOUBLE)
+        est, ok = minimal_homographies(src, src + 1.0)
+        assert not ok[0] and torch.equal(est[0], torch.eye(3, dtype=DOUBLE))
+        # ... on the destination side too
+        good = torch.tensor([[[0.0, 0.0], [4.0, 0.0], [0.0, 3.0], [5.0, 6.0]]], dtype=DOUBLE)
+        assert not minimal_homographies(good, src)[1][0]
+        assert minimal_homographies(good, good * 2.0)[1][0]
+
+    def test_reprojection_errors_known_answer(self) -> None:
+        h = torch.eye(3, dtype=DOUBLE)[None].repeat(2, 1, 1)
+        h[1, 0, 2] = 3.0  # shift x by 3
+        src = torch.tensor([[0.0, 0.0], [1.0, 2.0]], dtype=DOUBLE)
+        dst = torch.tensor([[3.0, 4.0], [1.0, 2.0]], dtype=DOUBLE)
+        torch.testing.assert_close(
+            reprojection_errors(h, src, dst), torch.tensor([[5.0, 0.0], [4.0, 3.0]], dtype=DOUBLE)
+        )
+
+
 class TestWeightedRansac:
     def test_iterations_formula(self) -> None:
         assert ransac_iterations(0.5, 0.99) == pytest.approx(math.log(0.01) / math.log(1 - 1 / 16))
@@ -371,6 +405,28 @@ class TestWeightedRansac:
             for name, w in (("weighted", weighted), ("uniform", uniform))
         }
         assert iters["weighted"] < iters["uniform"]
+
+    def test_zero_weights_never_sampled(self) -> None:
+        weights = torch.zeros(50, dtype=DOUBLE)
+        weights[[3, 17, 20, 41, 44]] = torch.tensor([1.0, 2.0, 0.5, 1.0, 3.0], dtype=DOUBLE)
+        idx = sample_minimal_sets(weights, 500, torch.Generator().manual_seed(0))
+        assert set(idx.unique().tolist()) == {3, 17, 20, 41, 44}
+        assert (idx.sort(dim=1).values.diff(dim=1) > 0).all()
+        exactly_four = torch.zeros(50, dtype=DOUBLE)
+        exactly_four[[1, 2, 3, 4]] = 1.0
+        idx = sample_minimal_sets(exactly_four, 20, torch.Generator().manual_seed(0))
+        assert (idx.sort(dim=1).values == torch.tensor([1, 2, 3, 4])).all()
+
+    def test_many_matches_preview(self) -> None:
+        # Beyond 4 * PREVIEW_SIZE matches hypotheses are first scored on a subset.
+        n = 5 * PREVIEW_SIZE
+        h, src, dst, is_inlier = _ransac_problem(n=n, inlier_ratio=0.3)
+        result = weighted_ransac(
+            src, dst, torch.ones(n, dtype=DOUBLE), 3.0, generator=torch.Generator().manual_seed(0)
+        )
+        assert result.ok
+        assert (result.inliers == is_inlier).float().mean() > 0.97
+        assert _ace(result.homography[None], h[None], (240, 320)).item() < 1.0
 
     def test_too_few_weighted_matches_fail(self) -> None:
         _, src, dst, _ = _ransac_problem(n=10)

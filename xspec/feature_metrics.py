@@ -31,6 +31,7 @@ from __future__ import annotations
 from collections.abc import Iterable, Sequence
 
 import numpy as np
+import torch
 
 from xspec.data.homography import points_inside, warp_points
 
@@ -53,7 +54,13 @@ def _nearest_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
         return np.full(len(a), np.inf)
     if len(a) == 0:
         return np.zeros(0)
-    return np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)).min(axis=1)
+    ta, tb = torch.from_numpy(np.ascontiguousarray(a)), torch.from_numpy(np.ascontiguousarray(b))
+    # Exact differences (no |a|^2 + |b|^2 - 2ab shortcut), rows in chunks to bound memory.
+    nearest = [
+        torch.cdist(chunk, tb, compute_mode="donot_use_mm_for_euclid_dist").min(dim=1).values
+        for chunk in ta.split(2048)
+    ]
+    return torch.cat(nearest).numpy()
 
 
 def shared_view(

@@ -277,6 +277,9 @@ class PretrainParams(Section):
     """Pretraining of MultiPoint and MultiPoint-W from scratch (stages pretrain@<variant>)."""
 
     train: TrainParams
+    # Share of cells the untrained detector predicts a keypoint in (its last bias, see
+    # xspec.model.network.init_detector_prior); None keeps PyTorch's default initialisation.
+    detector_prior: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None
     variants: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], PretrainVariant]
 
 
@@ -334,6 +337,8 @@ class EvaluateParams(Section):
     seed: Seed = 0
     source_spectrum: Literal["thermal", "optical"] = "thermal"  # the unwarped image of a pair
     max_pairs: PositiveInt | None = None  # None: the whole test set
+    # Learned methods run the network with BatchNorms folded, channels-last (xspec.model.fold).
+    fast_inference: bool = True
     homography: HomographyParams = HomographyParams()
     classical: RansacParams = RansacParams()
     weighted: WeightedEvalParams = WeightedEvalParams()

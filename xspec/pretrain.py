@@ -13,7 +13,7 @@ from xspec.data.homography import HomographyConfig
 from xspec.data.split import Split, Subset
 from xspec.losses import descriptor_loss, detector_loss, keypoint_class_weights, valid_cells
 from xspec.metrics import label_recall
-from xspec.model.network import MultiPoint, logits_to_heatmap
+from xspec.model.network import MultiPoint, init_detector_prior, logits_to_heatmap
 from xspec.params import AugmentParams, Params
 from xspec.train import Batch, FitResult, fit
 
@@ -113,6 +113,8 @@ def pretrain(
     cfg = params.pretrain.train
     torch.manual_seed(cfg.seed)
     model = MultiPoint(params.model.width, params.model.descriptor_dim)
+    if params.pretrain.detector_prior is not None:
+        init_detector_prior(model, params.pretrain.detector_prior)
     run_config = {
         "stage": f"pretrain@{variant}",
         "model": params.model.model_dump(),

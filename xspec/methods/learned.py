@@ -20,8 +20,9 @@ from xspec.methods.base import (
     check_max_keypoints,
     heatmap_keypoints,
 )
+from xspec.model.fold import fold_batchnorm
 from xspec.model.io import load_model
-from xspec.model.network import CELL, logits_to_heatmap, sample_descriptors
+from xspec.model.network import CELL, logits_to_heatmap, sample_descriptors, to_channels_last
 
 
 class Learned:
@@ -35,6 +36,9 @@ class Learned:
         border: keypoints closer than this to the image border are dropped (0 keeps all).
         device: torch device for the network.
         name: the method's name in results (default "learned").
+        fast: run the inference copy of the network with its BatchNorms folded into the
+            convolutions, in channels-last memory (:mod:`xspec.model.fold`); the same function
+            up to float rounding. False runs the checkpoint's network as it is.
 
     Raises:
         CheckpointError (a UserError): the checkpoint is missing or not a MultiPoint checkpoint.
@@ -49,12 +53,15 @@ class Learned:
         border: int = 0,
         device: str = "cpu",
         name: str = "learned",
+        fast: bool = True,
     ) -> None:
         check_detection(threshold, nms_radius, border, "learned")
         self.threshold, self.nms_radius, self.border = float(threshold), nms_radius, border
         self.max_keypoints = check_max_keypoints(max_keypoints, "learned")
         self.device = torch.device(device)
-        self.model = load_model(checkpoint, map_location=self.device).eval()
+        model = load_model(checkpoint, map_location=self.device).eval()
+        self.fast = bool(fast)
+        self.model = to_channels_last(fold_batchnorm(model)) if self.fast else model
         self.name = name
 
     def __call__(self, image: np.ndarray) -> Features:
@@ -69,6 +76,8 @@ class Learned:
                 f"multiples of {CELL}"
             )
         tensor = torch.from_numpy(image).to(self.device)[None, None]
+        if self.fast:
+            tensor = tensor.contiguous(memory_format=torch.channels_last)
         with torch.inference_mode():
             out = self.model(tensor)
             heatmap = logits_to_heatmap(out["logits"])[0]
@@ -77,7 +86,10 @@ class Learned:
             )
             descriptors = sample_descriptors(out["descriptors"], points[None], (height, width))[0]
         # Clones made outside inference mode are ordinary tensors, usable by any later code.
-        dense = {"logits": out["logits"].clone(), "descriptors": out["descriptors"].clone()}
+        dense = {
+            k: out[k].clone(memory_format=torch.contiguous_format)
+            for k in ("logits", "descriptors")
+        }
         return Features(
             keypoints=points.cpu().numpy(),
             scores=scores.float().cpu().numpy(),

@@ -16,6 +16,8 @@ descriptor map at (8c + 3.5, 8r + 3.5) returns exactly cell (r, c).
 
 from __future__ import annotations
 
+import math
+
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -96,6 +98,26 @@ class MultiPoint(nn.Module):
         features = self.encoder(image)
         descriptors = F.normalize(self.descriptor(features), dim=1)
         return {"logits": self.detector(features), "descriptors": descriptors}
+
+
+@torch.no_grad()
+def init_detector_prior(model: MultiPoint, keypoint_share: float) -> None:
+    """Start the detector at a known share of cells holding a keypoint (in place).
+
+    The detector's last layer is a BatchNorm, so its bias sets each logit's mean: dustbin
+    log(1 - p), each of the 64 positions log(p / 64), making the initial heatmap predict a
+    keypoint in about a share p of the cells, uniformly placed (the prior initialisation of
+    RetinaNet's classifier). PyTorch's default (all biases 0) predicts a keypoint in 64 of every
+    65 cells; Adam then spends its first thousands of steps moving the dustbin bias, which a
+    short CPU pretraining does not have.
+    """
+    if not 0.0 < keypoint_share < 1.0:
+        raise ValueError(
+            f"init_detector_prior: keypoint_share must be in (0, 1), got {keypoint_share}"
+        )
+    bias = model.detector[-1].bias
+    bias[:DUSTBIN] = math.log(keypoint_share / DUSTBIN)
+    bias[DUSTBIN] = math.log(1.0 - keypoint_share)
 
 
 def check_image_shape(image: Tensor) -> None:

@@ -81,7 +81,10 @@ def soft_match(
     Returns:
         :class:`Matches` with N pseudo-targets.
     """
-    weights = ((zncc(src.descriptors, tgt.descriptors) + 1) / temperature).softmax(dim=-1)
+    # softmax((zncc + 1) / tau) = softmax(zncc / tau): the +1 cancels, and 1/tau scales the N x D
+    # source side instead of the N x M similarities, sparing two passes over them each way.
+    scaled = _standardise(src.descriptors) / temperature
+    weights = (scaled @ _standardise(tgt.descriptors).transpose(-1, -2)).softmax(dim=-1)
     points = weights @ tgt.points.to(weights.dtype)  # (B, N, 2)
     scores = sample_map(heatmap_t[:, None], points, image_size)[..., 0]
     descriptors = sample_descriptors(desc_map_t, points, image_size)

@@ -17,9 +17,12 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
-from xspec.registration.estimate import transform_points, weighted_dlt
+from xspec.registration.estimate import weighted_dlt
 
 SAMPLE_SIZE = 4
+FIRST_BATCH = 64  # hypotheses in the first batch; later batches double
+PREVIEW_SIZE = 128  # matches every hypothesis is first scored on, when there are many more
+PREVIEW_KEEP = 8  # hypotheses of a batch then scored on all matches
 
 
 class RansacResult(NamedTuple):
@@ -55,9 +58,114 @@ def sample_minimal_sets(
     sample_weights: Tensor, num: int, generator: torch.Generator | None = None
 ) -> Tensor:
     """``num`` minimal samples of 4 distinct indices, drawn with probability proportional to
-    ``sample_weights`` (N,) (at least 4 positive): (num, 4) int64."""
-    probs = sample_weights.double().expand(num, -1)
-    return torch.multinomial(probs, SAMPLE_SIZE, replacement=False, generator=generator)
+    ``sample_weights`` (N,) (at least 4 positive): (num, 4) int64.
+
+    Each sample is 4 sequential draws without replacement. They are made as draws with
+    replacement by inverting the weights' cumulative sum (cheap: 4 uniforms per sample); samples
+    with a repeated index are drawn again, and the few still repeating after that (possible only
+    when little weight is spread over few matches) fall back to ``torch.multinomial``. Redrawing
+    a sample with a repeat leaves the distribution of the distinct samples as sequential drawing
+    without replacement gives it.
+    """
+    probs = sample_weights.double()
+    cdf = probs.cumsum(0)
+    last = int(torch.nonzero(probs > 0)[-1])  # guards u * total rounding up to the total
+
+    def draw(k: int) -> Tensor:
+        u = torch.rand(k, SAMPLE_SIZE, dtype=torch.float64, device=probs.device,
+                       generator=generator) * cdf[-1]
+        return torch.searchsorted(cdf, u, right=True).clamp_max_(last)
+
+    idx = draw(num)
+    for _ in range(8):
+        repeats = _has_repeats(idx)
+        if not bool(repeats.any()):
+            return idx
+        idx[repeats] = draw(int(repeats.sum()))
+    repeats = _has_repeats(idx)
+    if bool(repeats.any()):
+        rows = probs.expand(int(repeats.sum()), -1)
+        idx[repeats] = torch.multinomial(rows, SAMPLE_SIZE, replacement=False, generator=generator)
+    return idx
+
+
+def _has_repeats(idx: Tensor) -> Tensor:
+    """(K, 4) indices -> (K,) bool, a row holds an index twice."""
+    ordered = idx.sort(dim=1).values
+    return (ordered[:, 1:] == ordered[:, :-1]).any(dim=1)
+
+
+def minimal_homographies(src: Tensor, dst: Tensor) -> tuple[Tensor, Tensor]:
+    """Homographies through 4 point correspondences each, by one 8 x 8 solve (H[2, 2] = 1).
+
+    Cheaper than the general weighted DLT for RANSAC hypotheses. Solved in float64 in
+    coordinates centred on and scaled by each sample's own spread, so pixel magnitudes do not
+    hurt the conditioning.
+
+    Args:
+        src, dst: (K, 4, 2).
+    Returns:
+        (K, 3, 3) in the input dtype (identity where not ok) and (K,) bool ok: False for
+        samples with 3 collinear points on either side, or a singular or non-finite solve.
+    """
+    s, d = src.double(), dst.double()
+    ts, ss = _centre_scale(s)
+    td, sd = _centre_scale(d)
+    ns, nd = (s - ts) * ss, (d - td) * sd
+    x, y = ns[..., 0], ns[..., 1]
+    u, v = nd[..., 0], nd[..., 1]
+    one, zero = torch.ones_like(x), torch.zeros_like(x)
+    rows_u = torch.stack([x, y, one, zero, zero, zero, -u * x, -u * y], -1)
+    rows_v = torch.stack([zero, zero, zero, x, y, one, -v * x, -v * y], -1)
+    a = torch.cat([rows_u, rows_v], dim=1)  # (K, 8, 8)
+    b = torch.cat([u, v], dim=1)
+    h, info = torch.linalg.solve_ex(a, b)
+    hn = torch.cat([h, torch.ones_like(h[:, :1])], dim=1).reshape(-1, 3, 3)
+    # Undo the normalisation: H = T_d^-1 Hn T_s.
+    t_s = _similarity(ts, ss)
+    t_d_inv = _similarity(td, sd, inverse=True)
+    hom = t_d_inv @ hn @ t_s
+    hom = hom / hom[:, 2:, 2:]
+    ok = (info == 0) & hom.flatten(1).isfinite().all(dim=1)
+    ok &= ~_collinear_triplets(torch.cat([s, d])).reshape(2, -1).any(dim=0)
+    eye = torch.eye(3, dtype=hom.dtype, device=hom.device)
+    hom = torch.where(ok[:, None, None], hom, eye)
+    return hom.to(src.dtype), ok
+
+
+def _centre_scale(points: Tensor) -> tuple[Tensor, Tensor]:
+    """(K, 4, 2) -> centroid (K, 1, 2) and scale (K, 1, 1) giving a mean distance of sqrt 2."""
+    centre = points.mean(dim=1, keepdim=True)
+    spread = (points - centre).norm(dim=-1).mean(dim=1, keepdim=True)[..., None]
+    return centre, 1.4142135623730951 / spread.clamp_min(1e-12)
+
+
+def _similarity(centre: Tensor, scale: Tensor, inverse: bool = False) -> Tensor:
+    """(K, 3, 3) matrix of p -> (p - centre) * scale, or of its inverse."""
+    k = centre.shape[0]
+    m = torch.zeros(k, 3, 3, dtype=centre.dtype, device=centre.device)
+    sc, c = scale[:, 0, 0], centre[:, 0]
+    if inverse:
+        m[:, 0, 0] = m[:, 1, 1] = 1 / sc
+        m[:, :2, 2] = c
+    else:
+        m[:, 0, 0] = m[:, 1, 1] = sc
+        m[:, :2, 2] = -c * sc[:, None]
+    m[:, 2, 2] = 1
+    return m
+
+
+_TRIPLETS = ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))
+
+
+def _collinear_triplets(points: Tensor, tol: float = 1e-9) -> Tensor:
+    """(K, 4, 2) -> (K,) bool: some 3 of the 4 points are (nearly) collinear."""
+    centred = points - points.mean(dim=1, keepdim=True)
+    scale = centred.square().sum(dim=(1, 2)).clamp_min(1e-30)
+    tri = centred[:, _TRIPLETS]  # (K, 4, 3, 2)
+    e1, e2 = tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0]
+    cross = e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0]  # (K, 4)
+    return (cross.abs() <= tol * scale[:, None]).any(dim=1)
 
 
 def reprojection_errors(homographies: Tensor, src: Tensor, dst: Tensor) -> Tensor:
@@ -68,11 +176,43 @@ def reprojection_errors(homographies: Tensor, src: Tensor, dst: Tensor) -> Tenso
         src, dst: (N, 2).
 
     Returns:
-        (K, N) ||H_k src_n - dst_n|| in pixels.
+        (K, N) ||H_k src_n - dst_n|| in pixels (inf for points mapped to infinity).
     """
+    return squared_errors(homographies, src, dst).sqrt_()
+
+
+def squared_errors(homographies: Tensor, src: Tensor, dst: Tensor) -> Tensor:
+    """(K, 3, 3), (N, 2), (N, 2) -> (K, N) squared transfer errors (inf where undefined):
+    one (3K, 3) x (3, N) product, then a few in-place passes."""
     k = homographies.shape[0]
-    mapped = transform_points(homographies, src.expand(k, -1, -1))
-    return (mapped - dst).norm(dim=-1)
+    ones = torch.ones_like(src[:, :1])
+    mapped = homographies.to(src.dtype).reshape(3 * k, 3) @ torch.cat([src, ones], 1).T
+    mapped = mapped.reshape(k, 3, -1)
+    w = mapped[:, 2]
+    du = mapped[:, 0].div_(w).sub_(dst[:, 0])
+    dv = mapped[:, 1].div_(w).sub_(dst[:, 1])
+    return du.square_().add_(dv.square_()).nan_to_num_(nan=torch.inf)
+
+
+def _score(
+    hyps: Tensor, ok: Tensor, src: Tensor, dst: Tensor, threshold_sq: float,
+    preview: Tensor | None,
+) -> tuple[int, int, Tensor]:
+    """Best hypothesis of a batch: (inlier count, index, (N,) inliers).
+
+    With a ``preview`` subset of match indices, every hypothesis is first scored on those
+    matches only, and the full set decides among the best ``PREVIEW_KEEP`` of them.
+    """
+    candidates = torch.nonzero(ok)[:, 0]
+    if preview is not None and len(candidates) > PREVIEW_KEEP:
+        sub = squared_errors(hyps[candidates], src[preview], dst[preview]) < threshold_sq
+        keep = sub.sum(dim=1).topk(PREVIEW_KEEP).indices
+        candidates = candidates[keep]
+    if len(candidates) == 0:
+        return 0, 0, torch.zeros(src.shape[0], dtype=torch.bool, device=src.device)
+    inliers = squared_errors(hyps[candidates], src, dst) < threshold_sq
+    count, j = (int(v) for v in inliers.sum(dim=1).max(dim=0))
+    return count, int(candidates[j]), inliers[j]
 
 
 def weighted_ransac(
@@ -88,10 +228,17 @@ def weighted_ransac(
 ) -> RansacResult:
     """Homography by RANSAC with minimal samples drawn with probability proportional to weights.
 
-    Each hypothesis is 4 distinct matches drawn by ``torch.multinomial`` without replacement from
-    ``sample_weights``; the best hypothesis has the most matches with reprojection error below
-    ``threshold_px``. With ``refine`` it is re-estimated by the (unweighted) DLT on its inliers,
-    and the refit is kept if it has at least as many inliers.
+    Each hypothesis is 4 distinct matches drawn without replacement in proportion to
+    ``sample_weights`` (:func:`sample_minimal_sets`) and solved exactly
+    (:func:`minimal_homographies`); the best hypothesis has the most matches with reprojection
+    error below ``threshold_px``. With more than ``4 * PREVIEW_SIZE`` matches, each batch's
+    hypotheses are first scored on a fixed random subset of ``PREVIEW_SIZE`` matches and only the
+    best ``PREVIEW_KEEP`` of them on all (a preemptive test in the spirit of Nister's preemptive
+    RANSAC; it can pass over a hypothesis that a full count would have kept, never changes what
+    the stopping rule measures). Hypotheses come in batches that start small and double up to
+    ``batch_hypotheses``, so an easy pair stops after a few dozen, as OpenCV's RANSAC does.
+    With ``refine`` the best is re-estimated by the (unweighted) DLT on its inliers, and the
+    refit is kept if it has at least as many inliers.
 
     Args:
         src: (N, 2) source points.
@@ -101,7 +248,7 @@ def weighted_ransac(
         confidence: probability of drawing at least one all-inlier sample (adaptive stopping).
         max_iters: most hypotheses drawn.
         generator: random source of the samples (on the device of ``sample_weights``).
-        batch_hypotheses: hypotheses solved at once.
+        batch_hypotheses: most hypotheses solved at once.
         refine: refit the best hypothesis on its inliers.
 
     Returns:
@@ -119,18 +266,21 @@ def weighted_ransac(
     total = probs.sum()
 
     best_count, best_h, best_inliers = 0, eye, failure.inliers
-    needed, drawn = float(max_iters), 0
+    threshold_sq = float(threshold_px) ** 2
+    preview = None
+    if n > 4 * PREVIEW_SIZE:
+        preview = torch.randperm(n, generator=generator, device=device)[:PREVIEW_SIZE]
+    needed, drawn, batch = float(max_iters), 0, min(FIRST_BATCH, batch_hypotheses)
     while drawn < min(needed, max_iters):
-        k = int(min(batch_hypotheses, max_iters - drawn, math.ceil(needed) - drawn))
+        k = int(min(batch, max_iters - drawn, math.ceil(needed) - drawn))
+        batch = min(2 * batch, batch_hypotheses)
         idx = sample_minimal_sets(probs, k, generator)
-        hyps, ok = weighted_dlt(src[idx], dst[idx], torch.ones(k, SAMPLE_SIZE, device=device))
-        inliers = (reprojection_errors(hyps, src, dst) < threshold_px) & ok[:, None]
-        counts = inliers.sum(dim=1)
-        count, j = (int(v) for v in counts.max(dim=0))
+        hyps, ok = minimal_homographies(src[idx], dst[idx])
+        count, j, inliers = _score(hyps, ok, src, dst, threshold_sq, preview)
         drawn += k
         if count > best_count:
-            best_count, best_h, best_inliers = count, hyps[j], inliers[j]
-            ratio = float(probs[inliers[j]].sum() / total)
+            best_count, best_h, best_inliers = count, hyps[j], inliers
+            ratio = float(probs[inliers].sum() / total)
             needed = min(ransac_iterations(ratio, confidence), float(max_iters))
 
     if best_count < SAMPLE_SIZE:
@@ -138,7 +288,7 @@ def weighted_ransac(
     if refine:
         refit, ok = weighted_dlt(src[None], dst[None], best_inliers[None].to(src.dtype))
         if bool(ok):
-            inliers = reprojection_errors(refit, src, dst)[0] < threshold_px
+            inliers = squared_errors(refit, src, dst)[0] < threshold_sq
             if int(inliers.sum()) >= best_count:
                 best_h, best_inliers = refit[0], inliers
     return RansacResult(best_h, best_inliers, True, drawn)

@@ -1,0 +1,269 @@
+"""The speed figures of the study beside their references, measured in one run on this machine.
+
+    python benchmarks/speed.py [--params params.yaml] [--repeats 5] [--agreement-pairs 16]
+
+1. Inference per 512x640 image (eval, inference mode, median of the repeats) for the paper's
+   width-1 network and the params' width: fp32 NCHW (the reference), channels-last, the fast path
+   (BatchNorms folded, channels-last; ``xspec.model.fold``) and bf16 autocast where the CPU has
+   native bf16. Target: <= 100 ms and >= 8x the reference.
+2. Agreement of the fast path with the reference on the embedded test set: success@10 of both
+   pipelines with ``fast`` on and off for one checkpoint, and the largest keypoint and descriptor
+   differences. Target: success@10 within 0.01.
+3. A fine-tuning step at 240x320, batch 8, the params' width and the transfer loss: where the time
+   goes (network forward + backward with the direct losses, then extraction, matching, DLT and the
+   task losses forward + backward). Target: the differentiable registration <= 10 % of the step.
+4. Weighted RANSAC against OpenCV's ``findHomography`` RANSAC on the same matches at the same
+   threshold, confidence and iteration cap. Target: <= 2x OpenCV.
+
+Measures and prints; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import itertools
+import os
+import statistics
+import sys
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from network_speed import cpu_model, native_bf16  # noqa: E402
+
+from xspec.model.fold import fold_batchnorm  # noqa: E402
+from xspec.model.network import MultiPoint, to_channels_last  # noqa: E402
+
+
+def median_ms(step: Callable[[], object], repeats: int, warmup: int = 1) -> float:
+    for _ in range(warmup):
+        step()
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - start)
+    return 1000 * statistics.median(times)
+
+
+def row(name: str, value: str, reference: str = "", note: str = "") -> None:
+    print(f"  {name:<44} {value:>12} {reference:>14}  {note}", flush=True)
+
+
+# --- 1. inference -------------------------------------------------------------------------------
+
+
+def inference_ms(width: float, variant: str, repeats: int) -> float:
+    torch.manual_seed(0)
+    model = MultiPoint(width).eval()
+    image = torch.rand(1, 1, 512, 640)
+    bf16 = variant == "bf16 autocast, folded, channels-last"
+    if variant != "fp32 NCHW":
+        if "folded" in variant:
+            model = fold_batchnorm(model)
+        model = to_channels_last(model)
+        image = image.contiguous(memory_format=torch.channels_last)
+    cast = torch.autocast("cpu", dtype=torch.bfloat16) if bf16 else contextlib.nullcontext()
+
+    def step() -> None:
+        with torch.inference_mode(), cast:
+            model(image)
+
+    return median_ms(step, repeats)
+
+
+def inference(widths: list[float], repeats: int, bf16: bool) -> None:
+    variants = ["fp32 NCHW", "fp32 channels-last", "fp32 folded, channels-last (fast path)"]
+    if bf16:
+        variants.append("bf16 autocast, folded, channels-last")
+    for width in widths:
+        print(f"\n1. inference, width {width:g}, 1x1x512x640, median of {repeats}")
+        row("variant", "ms/image", "vs reference", "target: <= 100 ms, >= 8x")
+        reference = None
+        for variant in variants:
+            ms = inference_ms(width, variant, repeats)
+            reference = reference or ms
+            row(variant, f"{ms:.1f}", f"{reference / ms:.2f}x")
+
+
+# --- 2. agreement ---------------------------------------------------------------------------------
+
+
+def agreement(params_path: str, checkpoint: str, pairs: int) -> None:
+    from xspec.data.split import read_split
+    from xspec.evaluate import evaluate_method, protocol_pairs, summarise
+    from xspec.methods.learned import Learned
+    from xspec.params import load_params
+
+    params = load_params(params_path)
+    split = read_split("data/split.json")
+    test = list(itertools.islice(protocol_pairs(split.test, params.evaluate), pairs))
+    print(f"\n2. fast path vs reference: {checkpoint}, {len(test)} test pairs")
+    summaries, features = {}, {}
+    for fast in (False, True):
+        method = Learned(checkpoint, name="agreement", fast=fast)
+        rows = evaluate_method(
+            "agreement", method, ["classical", "weighted"], iter(test), params.evaluate, len(test)
+        )
+        summaries[fast] = summarise(rows, params.evaluate)
+        features[fast] = [method(p.source) for p in test[:4]]
+    row("figure", "fast", "reference", "target: success@10 within 0.01")
+    for pipeline in ("classical", "weighted"):
+        fast, ref = summaries[True][pipeline], summaries[False][pipeline]
+        row(f"success@10, {pipeline}", f"{fast['success@10']:.3f}", f"{ref['success@10']:.3f}")
+    same_points = all(
+        np.array_equal(np.sort(a.keypoints, axis=0), np.sort(b.keypoints, axis=0))
+        for a, b in zip(features[True], features[False], strict=True)
+    )
+    desc = max(
+        float(np.abs(np.sort(a.descriptors, 0) - np.sort(b.descriptors, 0)).max(initial=0))
+        for a, b in zip(features[True], features[False], strict=True)
+    )
+    row("keypoints identical (4 images)", str(same_points), "")
+    row("max |descriptor difference| (4 images)", f"{desc:.1e}", "")
+
+
+# --- 3. fine-tuning step --------------------------------------------------------------------------
+
+
+def finetune_step(params_path: str, repeats: int) -> None:
+    from xspec.data.split import read_split
+    from xspec.finetune import FinetuneLoss, _halves
+    from xspec.losses import transfer_loss
+    from xspec.model.network import logits_to_heatmap
+    from xspec.params import load_params
+    from xspec.pretrain import DirectLosses, forward_pair, training_pairs
+    from xspec.registration.estimate import inlier_score, transform_points, weighted_dlt
+    from xspec.registration.extract import extract_keypoints
+    from xspec.registration.match import soft_match
+
+    params = load_params(params_path)
+    split = read_split("data/split.json")
+    pairs = training_pairs(split.train, params.augment, 0)
+    batch = torch.utils.data.default_collate([pairs[i] for i in range(8)])
+    torch.manual_seed(0)
+    model = to_channels_last(MultiPoint(params.model.width, params.model.descriptor_dim)).train()
+    direct = DirectLosses(params, weighted_detector=True)
+    full = FinetuneLoss(params, "transfer")
+    p = params.finetune.pipeline
+    size = tuple(batch["source"].shape[-2:])
+    gt = batch["homography"].float()
+
+    def network_step() -> None:
+        model.zero_grad(set_to_none=True)
+        det, desc = direct(forward_pair(model, batch), batch)
+        (det + desc).backward()
+
+    def full_step() -> None:
+        model.zero_grad(set_to_none=True)
+        full(model, batch)["total"].backward()
+
+    with torch.no_grad():
+        out = forward_pair(model, batch)
+    leaves = {k: v.detach().float().contiguous().requires_grad_() for k, v in out.items()}
+
+    def parts() -> dict[str, float]:
+        src, tgt = _halves(leaves)
+        times: dict[str, float] = {}
+        t0 = time.perf_counter()
+        ks = extract_keypoints(src["logits"], src["descriptors"], p.window)
+        kt = extract_keypoints(tgt["logits"], tgt["descriptors"], p.window)
+        t1 = time.perf_counter()
+        heat_t = logits_to_heatmap(tgt["logits"])
+        m = soft_match(ks, kt, heat_t, tgt["descriptors"], size, p.temperature)
+        t2 = time.perf_counter()
+        err = (transform_points(gt, ks.points) - m.points).square().sum(-1).add(1e-12).sqrt()
+        s_i = inlier_score(err, p.inlier_threshold, p.inlier_sharpness)
+        weights = ks.scores * m.scores * m.match_scores * s_i
+        h, _ = weighted_dlt(ks.points, m.points, weights)
+        t3 = time.perf_counter()
+        loss = transfer_loss(gt, ks.points, m.points, size, c=params.loss.welsch) + h.sum() * 0
+        loss.backward()
+        t4 = time.perf_counter()
+        times.update(extract=t1 - t0, match=t2 - t1, dlt=t3 - t2, backward=t4 - t3)
+        return times
+
+    net = median_ms(network_step, repeats)
+    total = median_ms(full_step, repeats)
+    samples = [parts() for _ in range(repeats + 1)][1:]
+    pipe = {k: 1000 * statistics.median(s[k] for s in samples) for k in samples[0]}
+    pipeline_ms = sum(pipe.values())
+    print(f"\n3. fine-tuning step, width {params.model.width:g}, 8 pairs of 240x320, transfer loss")
+    row("part", "ms", "share of step", "target: registration <= 10 %")
+    row("network forward + backward, direct losses", f"{net:.0f}", f"{net / total:.1%}")
+    for name, ms in pipe.items():
+        row(f"  registration: {name}", f"{ms:.0f}", f"{ms / total:.1%}")
+    row("differentiable registration, all", f"{pipeline_ms:.0f}", f"{pipeline_ms / total:.1%}")
+    row("whole step (FinetuneLoss forward + backward)", f"{total:.0f}", "100%")
+
+
+# --- 4. RANSAC ------------------------------------------------------------------------------------
+
+
+def ransac(repeats: int) -> None:
+    from xspec.registration.ransac import weighted_ransac
+
+    print("\n4. weighted RANSAC vs OpenCV findHomography RANSAC (3 px, confidence 0.999, 2000)")
+    row("matches, inlier share", "ours ms", "OpenCV ms", "target: <= 2x OpenCV")
+    rng = np.random.default_rng(0)
+    h = np.array([[1.1, 0.1, 5.0], [-0.05, 0.95, 3.0], [1e-4, 2e-4, 1.0]])
+    for n, share in ((300, 0.3), (1200, 0.5), (1200, 0.2), (5120, 0.3), (5120, 0.1)):
+        src = rng.uniform(0, [640, 512], size=(n, 2))
+        dst = cv2.perspectiveTransform(src[None], h)[0] + rng.normal(0, 0.7, (n, 2))
+        out = rng.random(n) > share
+        dst[out] = rng.uniform(0, [640, 512], size=(int(out.sum()), 2))
+        s32, d32 = src.astype(np.float32), dst.astype(np.float32)
+        cv_ms = median_ms(
+            lambda s=s32, d=d32: cv2.findHomography(
+                s, d, cv2.RANSAC, 3.0, maxIters=2000, confidence=0.999
+            ),
+            repeats,
+        )
+        ts, td, w = torch.from_numpy(s32), torch.from_numpy(d32), torch.ones(n)
+        ours_ms = median_ms(
+            lambda s=ts, d=td, w=w: weighted_ransac(
+                s, d, w, 3.0, 0.999, 2000, torch.Generator().manual_seed(0)
+            ),
+            repeats,
+        )
+        row(f"{n}, {share:.0%}", f"{ours_ms:.1f}", f"{cv_ms:.1f}", f"{ours_ms / cv_ms:.2f}x")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--params", default="params.yaml")
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--agreement-pairs", type=int, default=16, help="0 skips section 2")
+    parser.add_argument("--checkpoint", default="models/finetune/transfer.pt")
+    parser.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
+    parser.add_argument("--only", nargs="*", default=["1", "2", "3", "4"], help="sections")
+    args = parser.parse_args()
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    from xspec.params import load_params
+
+    width = load_params(args.params).model.width
+    print(f"cpu      {cpu_model()}, {os.cpu_count()} cores")
+    print(
+        f"torch    {torch.__version__}, CPU capability "
+        f"{torch.backends.cpu.get_cpu_capability()}, {torch.get_num_threads()} threads"
+    )
+    print(f"bf16     {'native' if native_bf16() else 'not native (emulated): bf16 rows skipped'}")
+    if "1" in args.only:
+        inference(sorted({1.0, width}, reverse=True), args.repeats, native_bf16())
+    if "2" in args.only and args.agreement_pairs:
+        agreement(args.params, args.checkpoint, args.agreement_pairs)
+    if "3" in args.only:
+        finetune_step(args.params, args.repeats)
+    if "4" in args.only:
+        ransac(args.repeats)
+
+
+if __name__ == "__main__":
+    main()
