@@ -16,6 +16,68 @@ def _params_check(args: argparse.Namespace) -> int:
     return 0
 
 
+def _register(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from xspec.params import load_params
+    from xspec.register import DIRECTION, register_files
+
+    params = load_params(args.params).evaluate
+    out = register_files(args.thermal, args.visible, args.method, args.pipeline, params, args.out)
+    reg, record = out.registration, out.record
+    print(f"{record['method']} ({record['pipeline']}): homography {DIRECTION}")
+    print(np.array2string(reg.homography, precision=6, suppress_small=True))
+    print(f"{reg.n_matches} matches, {reg.n_inliers} inliers")
+    if reg.warning:
+        print(f"warning: the estimate is implausible: {reg.warning}", file=sys.stderr)
+    print("wrote " + ", ".join(str(path) for path in out.files.values()))
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    import importlib.util
+
+    from xspec.model.export import check_onnx, export_model
+    from xspec.model.io import load_model
+
+    model = load_model(args.checkpoint)
+    path = export_model(model, args.onnx, opset=args.opset)
+    print(f"wrote {path}")
+    if importlib.util.find_spec("onnxruntime") is not None:
+        diff = check_onnx(model, path, sizes=((1, 64, 96), (2, 120, 160)))
+        print(
+            "onnxruntime vs torch, max |diff|: "
+            + ", ".join(f"{k} {v:.2e}" for k, v in diff.items())
+        )
+    return 0
+
+
+def _query(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from xspec.errors import UserError
+    from xspec.report.formats import render
+    from xspec.results import open_database, query
+
+    if args.file is not None:
+        if args.sql is not None:
+            raise UserError("give the SQL either as an argument or with --file, not both")
+        if not Path(args.file).is_file():
+            raise UserError(f"{args.file}: SQL file not found")
+        sql = Path(args.file).read_text()
+    elif args.sql is not None:
+        sql = args.sql
+    else:
+        raise UserError("no SQL given (an argument, or --file PATH)")
+    con = open_database(args.db)
+    try:
+        result = query(con, sql)
+    finally:
+        con.close()
+    sys.stdout.write(render(result.columns, result.rows, args.format))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="xspec", description="Cross-spectral point features: the study's command line."
@@ -27,6 +89,48 @@ def build_parser() -> argparse.ArgumentParser:
     check = params_sub.add_parser("check", help="validate a params file (exit 0 when valid)")
     check.add_argument("file", nargs="?", default="params.yaml")
     check.set_defaults(func=_params_check)
+
+    register = sub.add_parser(
+        "register",
+        help="register a thermal image onto a visible one (prints and writes the homography)",
+        description="Estimate the homography thermal -> visible with a checkpoint or a baseline, "
+        "using the evaluation's pipeline settings; writes homography.json, overlay.png and "
+        "matches.png.",
+    )
+    register.add_argument("thermal", help="thermal image file (the source)")
+    register.add_argument("visible", help="visible image file (the target)")
+    register.add_argument(
+        "--method",
+        required=True,
+        help="a checkpoint (.pt), an evaluate.methods entry of the params file, or a baseline "
+        "(sift, orb, lghd)",
+    )
+    register.add_argument(
+        "--pipeline",
+        choices=["classical", "weighted"],
+        default=None,
+        help="default: weighted for checkpoints, classical for baselines",
+    )
+    register.add_argument("--params", default="params.yaml", help="its evaluate section is used")
+    register.add_argument("--out", default="register_out", help="output folder")
+    register.set_defaults(func=_register)
+
+    export = sub.add_parser("export", help="export a checkpoint's network to ONNX")
+    export.add_argument("checkpoint", help="a .pt checkpoint written by xspec")
+    export.add_argument("--onnx", required=True, help="the ONNX file to write")
+    export.add_argument("--opset", type=int, default=None, help="ONNX opset (default: torch's)")
+    export.set_defaults(func=_export)
+
+    query = sub.add_parser(
+        "query",
+        help="run SQL on the results database (tables registration, features, matches, "
+        "methods, runs)",
+    )
+    query.add_argument("sql", nargs="?", help='the query, e.g. "SELECT * FROM methods"')
+    query.add_argument("--file", "-f", help="read the query from this file instead")
+    query.add_argument("--db", default="reports/results.duckdb", help="the DuckDB file")
+    query.add_argument("--format", choices=("table", "csv", "json"), default="table")
+    query.set_defaults(func=_query)
     return parser
 
 

@@ -169,6 +169,15 @@ def _weighted(
     return est.homography[0].double().numpy(), est.src_points.shape[1], n_inliers, ""
 
 
+def weighted_pipeline(params: EvaluateParams) -> WeightedPipeline:
+    """The weighted pipeline with the evaluation's settings (``evaluate.weighted``)."""
+    w = params.weighted
+    return WeightedPipeline(
+        w.temperature, w.ransac.threshold, w.ransac.confidence, w.ransac.max_iters, w.window,
+        w.ransac.seed,
+    )  # fmt: skip
+
+
 def evaluate_method(
     name: str,
     method: FeatureMethod,
@@ -179,11 +188,7 @@ def evaluate_method(
 ) -> Rows:
     """Run one method and each of its pipelines over the test pairs."""
     rows = Rows()
-    w = params.weighted
-    weighted = WeightedPipeline(
-        w.temperature, w.ransac.threshold, w.ransac.confidence, w.ransac.max_iters, w.window,
-        w.ransac.seed,
-    )  # fmt: skip
+    weighted = weighted_pipeline(params)
     for pair in tqdm(pairs, total=total, desc=f"evaluate {name}", unit="pair"):
         try:
             start = time.perf_counter()

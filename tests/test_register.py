@@ -1,0 +1,243 @@
+"""`xspec register`: reading images, registering them, its outputs and its error messages."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from xspec.cli import main
+from xspec.errors import UserError
+from xspec.metrics import mean_corner_error
+from xspec.register import crop_to_cells, implausibility, read_image
+
+from .conftest import ROOT
+
+PARAMS = str(ROOT / "params.yaml")
+H_KNOWN = np.array([[0.95, 0.08, 12.0], [-0.06, 1.02, -8.0], [1e-4, -5e-5, 1.0]])
+
+
+def _write(path: Path, image: np.ndarray) -> Path:
+    assert cv2.imwrite(str(path), image)
+    return path
+
+
+def _u8(image: np.ndarray) -> np.ndarray:
+    return np.clip(np.rint(image * 255), 0, 255).astype(np.uint8)
+
+
+@pytest.fixture(scope="module")
+def visible_pair(tmp_path_factory) -> tuple[Path, Path]:
+    """A synthetic 240x320 visible image and its warp by H_KNOWN, as 8-bit PNG files."""
+    from xspec.data.synthetic import FlightConditions, render_pair
+
+    root = tmp_path_factory.mktemp("visible")
+    image = render_pair(3, FlightConditions("noon", 12.0, "test", 1), 240, 320).optical
+    warped = cv2.warpPerspective(image, H_KNOWN, (320, 240), borderMode=cv2.BORDER_REFLECT_101)
+    return _write(root / "a.png", _u8(image)), _write(root / "b.png", _u8(warped))
+
+
+def _run(capsys, *args: str | Path) -> tuple[int, str, str]:
+    code = main(["register", *map(str, args)])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+class TestReadImage:
+    def test_8bit_png_is_scaled(self, tmp_path: Path) -> None:
+        image = np.arange(256, dtype=np.uint8).reshape(16, 16)
+        out = read_image(_write(tmp_path / "a.png", image))
+        assert out.dtype == np.float32 and out.shape == (16, 16)
+        np.testing.assert_allclose(out, image / 255.0, atol=1e-7)
+
+    def test_16bit_radiometric_is_percentile_normalised(self, tmp_path: Path) -> None:
+        raw = np.linspace(7000, 8000, 40 * 50).reshape(40, 50).astype(np.uint16)
+        out = read_image(_write(tmp_path / "t.tif", raw))
+        lo, hi = np.percentile(raw.astype(np.float64), [1, 99])
+        np.testing.assert_allclose(out, np.clip((raw - lo) / (hi - lo), 0, 1), atol=1e-6)
+        assert out.min() == 0.0 and out.max() == 1.0
+
+    def test_float_tiff_in_unit_range_is_read_as_is(self, tmp_path: Path) -> None:
+        image = np.random.default_rng(0).random((20, 30), dtype=np.float32)
+        np.testing.assert_array_equal(read_image(_write(tmp_path / "f.tif", image)), image)
+
+    def test_float_tiff_outside_unit_range_is_normalised(self, tmp_path: Path) -> None:
+        kelvin = 280 + 20 * np.random.default_rng(0).random((20, 30), dtype=np.float32)
+        out = read_image(_write(tmp_path / "k.tif", kelvin))
+        assert out.min() == 0.0 and out.max() == 1.0
+
+    def test_colour_becomes_grey(self, tmp_path: Path) -> None:
+        bgr = np.zeros((16, 16, 3), np.uint8)
+        bgr[..., 1] = 200
+        out = read_image(_write(tmp_path / "c.png", bgr))
+        expected = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY) / 255.0
+        assert out.shape == (16, 16)
+        np.testing.assert_allclose(out, expected, atol=1e-7)
+
+    def test_missing_and_garbage_files_name_the_file(self, tmp_path: Path) -> None:
+        with pytest.raises(UserError, match="nope.png: no such image file"):
+            read_image(tmp_path / "nope.png")
+        (tmp_path / "junk.png").write_bytes(b"not an image")
+        with pytest.raises(UserError, match="junk.png: not an image"):
+            read_image(tmp_path / "junk.png")
+
+
+def test_crop_to_cells_keeps_the_top_left() -> None:
+    image = np.arange(21 * 35).reshape(21, 35)
+    np.testing.assert_array_equal(crop_to_cells(image), image[:16, :32])
+
+
+@pytest.mark.parametrize(
+    ("homography", "words"),
+    [
+        (H_KNOWN, ""),
+        (np.diag([-1.0, 1.0, 1.0]), "mirrors"),
+        (np.diag([1e-3, 1e-3, 1.0]), "area"),
+        (np.array([[1.0, 0, 0], [0, 1, 0], [-0.01, 0, 1]]), "horizon"),
+        (np.array([[1.0, 2.0, 0], [0.5, 1.0, 0], [0, 0, 1]]), "collapses"),
+    ],
+)
+def test_implausibility(homography: np.ndarray, words: str) -> None:
+    reason = implausibility(homography, (240, 320))
+    assert (words in reason) if words else reason == ""
+
+
+def test_sift_recovers_a_known_homography(visible_pair, tmp_path: Path, capsys) -> None:
+    a, b = visible_pair
+    out = tmp_path / "out"
+    code, stdout, err = _run(
+        capsys, a, b, "--method", "sift", "--pipeline", "classical", "--params", PARAMS,
+        "--out", out,
+    )  # fmt: skip
+    assert code == 0, err
+    record = json.loads((out / "homography.json").read_text())
+    truth = torch.from_numpy(H_KNOWN)[None]
+    ace = mean_corner_error(torch.tensor([record["H"]]), truth, (240, 320))
+    assert float(ace[0]) < 2.0
+    assert record["method"] == "sift" and record["pipeline"] == "classical"
+    assert record["n_inliers"] >= 4 and record["n_matches"] >= record["n_inliers"]
+    assert record["inputs"]["thermal"]["path"] == str(a)
+    assert "inliers" in stdout and str(out / "homography.json") in stdout
+    overlay = cv2.imread(str(out / "overlay.png"))
+    matches = cv2.imread(str(out / "matches.png"))
+    assert overlay.shape == (240, 320, 3) and matches.shape == (240, 640, 3)
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory) -> Path:
+    """An untrained, seeded MultiPoint: registration parity needs no skill."""
+    from xspec.model.io import save_weights
+    from xspec.model.network import MultiPoint
+
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("ckpt") / "tiny.pt"
+    save_weights(path, MultiPoint(width=0.125, descriptor_dim=16))
+    return path
+
+
+@pytest.mark.parametrize("pipeline", ["classical", "weighted"])
+def test_checkpoint_gives_the_evaluated_homography(
+    small_study: dict, checkpoint: Path, pipeline: str, tmp_path: Path, capsys
+) -> None:
+    """On a protocol pair written as float32 TIFF, `xspec register` reproduces evaluate's h_est."""
+    from xspec.data.split import read_split
+    from xspec.evaluate import evaluate_method, protocol_pairs
+    from xspec.methods import get_method
+    from xspec.params import load_params
+
+    params = load_params(small_study["params"]).evaluate
+    split = read_split(small_study["split"])
+    method = get_method("learned", checkpoint=checkpoint, name="tiny")
+    rows = evaluate_method("tiny", method, [pipeline], protocol_pairs(split.test, params), params)
+    pairs = protocol_pairs(split.test, params)
+    done = [(r, p) for r, p in zip(rows.registration, pairs, strict=True) if not r["failed"]]
+    assert done, "the untrained network failed every test pair"
+    row, pair = done[0]
+    source = _write(tmp_path / "thermal.tif", pair.source.astype(np.float32))
+    target = _write(tmp_path / "visible.tif", pair.target.astype(np.float32))
+    out = tmp_path / "out"
+    code, _, err = _run(
+        capsys, source, target, "--method", checkpoint, "--pipeline", pipeline,
+        "--params", small_study["params"], "--out", out,
+    )  # fmt: skip
+    assert code == 0, err
+    record = json.loads((out / "homography.json").read_text())
+    expected = np.array([row[f"h_est_{i}"] for i in range(9)]).reshape(3, 3)
+    np.testing.assert_allclose(np.array(record["H"]), expected, rtol=1e-9, atol=1e-9)
+    assert (record["n_matches"], record["n_inliers"]) == (row["n_matches"], row["n_inliers"])
+
+
+def test_learned_crops_to_multiples_of_8(checkpoint: Path, visible_pair, tmp_path: Path, capsys):
+    a, b = visible_pair
+    odd = [_write(tmp_path / f"{p.stem}.png", cv2.imread(str(p))[:237, :301]) for p in (a, b)]
+    out = tmp_path / "out"
+    code, _, err = _run(capsys, *odd, "--method", checkpoint, "--params", PARAMS, "--out", out)
+    record = json.loads((out / "homography.json").read_text())
+    assert record["pipeline"] == "weighted" and record["inputs"]["visible"]["shape"] == [237, 301]
+    assert record["n_matches"] == (232 // 8) * (296 // 8)  # one soft keypoint per 8x8 window
+    assert code == 0 or "failed" in err
+
+
+class TestBadInputs:
+    """Every user mistake: exit code 2 and one line naming the culprit."""
+
+    def _fails(self, capsys, *args: str | Path) -> str:
+        code, _, err = _run(capsys, *args, "--params", PARAMS)
+        assert code == 2
+        assert err.startswith("error: ") and err.count("\n") == 1
+        return err
+
+    def test_missing_file(self, visible_pair, tmp_path: Path, capsys) -> None:
+        missing = tmp_path / "missing.png"
+        err = self._fails(capsys, missing, visible_pair[1], "--method", "sift", "--out", tmp_path)
+        assert str(missing) in err
+
+    def test_unreadable_file(self, visible_pair, tmp_path: Path, capsys) -> None:
+        junk = tmp_path / "junk.tif"
+        junk.write_bytes(b"\x00" * 100)
+        err = self._fails(capsys, visible_pair[0], junk, "--method", "sift", "--out", tmp_path)
+        assert str(junk) in err
+
+    def test_too_small_image(self, visible_pair, tmp_path: Path, capsys) -> None:
+        small = _write(tmp_path / "small.png", np.full((12, 40), 128, np.uint8))
+        err = self._fails(capsys, small, visible_pair[1], "--method", "sift", "--out", tmp_path)
+        assert str(small) in err and "too small" in err
+
+    def test_too_small_for_the_network(self, checkpoint: Path, tmp_path: Path, capsys) -> None:
+        small = _write(tmp_path / "small.png", np.full((15, 64), 128, np.uint8))
+        args = (small, small, "--method", checkpoint, "--pipeline", "classical")
+        err = self._fails(capsys, *args, "--out", tmp_path)
+        assert str(small) in err and "15x64" in err
+
+    def test_failed_estimate(self, tmp_path: Path, capsys) -> None:
+        blank = [_write(tmp_path / f"{n}.png", np.zeros((64, 64), np.uint8)) for n in "tv"]
+        out = tmp_path / "out"
+        err = self._fails(capsys, *blank, "--method", "sift", "--out", out)
+        assert str(blank[0]) in err and str(blank[1]) in err and "failed" in err
+        record = json.loads((out / "homography.json").read_text())
+        assert record["ok"] is False and record["H"] is None and record["reason"]
+        assert (out / "matches.png").is_file() and not (out / "overlay.png").exists()
+
+    def test_weighted_pipeline_with_a_baseline(self, visible_pair, tmp_path: Path, capsys):
+        args = (*visible_pair, "--method", "orb", "--pipeline", "weighted", "--out", tmp_path)
+        err = self._fails(capsys, *args)
+        assert "weighted pipeline" in err and "'orb'" in err
+
+    def test_weighted_pipeline_needs_equal_sizes(
+        self, checkpoint: Path, visible_pair, tmp_path: Path, capsys
+    ) -> None:
+        half = _write(tmp_path / "half.png", cv2.imread(str(visible_pair[1]))[:120, :160])
+        args = (visible_pair[0], half, "--method", checkpoint, "--out", tmp_path)
+        err = self._fails(capsys, *args)
+        assert str(half) in err and "same size" in err
+
+    def test_missing_checkpoint_and_unknown_method(self, visible_pair, tmp_path, capsys):
+        gone = tmp_path / "gone.pt"
+        err = self._fails(capsys, *visible_pair, "--method", gone, "--out", tmp_path)
+        assert str(gone) in err
+        err = self._fails(capsys, *visible_pair, "--method", "magic", "--out", tmp_path)
+        assert "'magic'" in err and "sift" in err

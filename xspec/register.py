@@ -1,0 +1,372 @@
+"""Register a thermal image onto a visible one with a trained checkpoint or a baseline.
+
+The library side of ``xspec register``: read two image files of any size, run a feature method and
+one of the evaluation's registration pipelines on them (the same code and settings as
+``xspec.evaluate``: source = thermal, target = visible), and write the homography, an overlay and a
+match figure.
+
+Conventions:
+
+- The homography maps thermal pixels to visible pixels: ``[x_v, y_v, 1] ~ H [x_t, y_t, 1]``, with
+  integer coordinates at pixel centres (OpenCV's convention), as ``h_est`` in the evaluation rows.
+- Images are read by :func:`read_image`: 8-bit files are scaled by 1/255; 16-bit (or other
+  integer) files, such as radiometric thermal frames, are normalised between their 1st and 99th
+  percentiles as in the dataset; float files are used as they are when they lie in [0, 1] and are
+  percentile-normalised otherwise; colour is converted to grey.
+- Learned checkpoints need both sides to be multiples of 8: their images are cropped to the largest
+  multiple of 8 by dropping at most 7 rows at the bottom and 7 columns at the right, which leaves
+  pixel coordinates, and so the homography, unchanged. Every method needs at least
+  ``MIN_SIZE`` x ``MIN_SIZE`` pixels (16 x 16: two cells at the network's coarsest level).
+- The weighted pipeline needs a learned method and two images of the same size after the crop.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+
+from xspec.errors import UserError
+from xspec.evaluate import weighted_pipeline
+from xspec.methods import METHODS, FeatureMethod, Learned, get_method
+from xspec.model.network import CELL
+from xspec.params import EvaluateParams
+from xspec.registration.classical import classical_register
+
+MIN_SIZE = 16  # the network's coarsest level (1/8) needs 2 cells for its reflection padding
+UNIT_SLACK = 1e-5  # float images within this of [0, 1] are taken as [0, 1] and clipped
+MAX_AREA_RATIO = 1000.0  # a plausible estimate changes the thermal image's area by less
+PIPELINES = ("classical", "weighted")
+Pipeline = Literal["classical", "weighted"]
+DIRECTION = (
+    "thermal -> visible: [x_v, y_v, 1] ~ H [x_t, y_t, 1], (x, y) pixels, integer coordinates "
+    "at pixel centres"
+)
+
+
+def percentile_normalise(image: np.ndarray, low: float = 1.0, high: float = 99.0) -> np.ndarray:
+    """(H, W) array -> (H, W) float32 in [0, 1]: (image - p_low) / (p_high - p_low), clipped."""
+    image = np.asarray(image, np.float64)
+    lo, hi = np.percentile(image, [low, high])
+    return np.clip((image - lo) / max(hi - lo, 1e-6), 0.0, 1.0).astype(np.float32)
+
+
+def to_unit_grey(image: np.ndarray, name: str = "image") -> np.ndarray:
+    """A decoded image (H, W) or (H, W, C) BGR(A), any depth -> (H, W) float32 grey in [0, 1].
+
+    uint8 is scaled by 1/255; other integer types are percentile-normalised (1-99); floats are
+    kept when in [0, 1], percentile-normalised otherwise. Raises UserError naming ``name`` for
+    NaN/inf or an unsupported layout.
+    """
+    image = np.asarray(image)
+    if np.issubdtype(image.dtype, np.floating):
+        image = image.astype(np.float32, copy=False)  # cvtColor has no float64
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[..., 0]
+    elif image.ndim == 3 and image.shape[2] in (3, 4):
+        code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        image = cv2.cvtColor(image, code)
+    if image.ndim != 2 or image.size == 0:
+        raise UserError(f"{name}: expected a grey or colour image, got an array {image.shape}")
+    if image.dtype == np.uint8:
+        return image.astype(np.float32) / 255.0
+    if np.issubdtype(image.dtype, np.integer) or image.dtype == np.bool_:
+        return percentile_normalise(image)
+    if not np.isfinite(image).all():
+        raise UserError(f"{name}: the image holds NaN or infinite values")
+    if image.min() >= -UNIT_SLACK and image.max() <= 1.0 + UNIT_SLACK:  # rounding of [0, 1]
+        return np.clip(image, 0.0, 1.0).astype(np.float32)
+    return percentile_normalise(image)
+
+
+def read_image(path: str | Path) -> np.ndarray:
+    """Read an image file (PNG, TIFF, JPEG, ... 8/16-bit or float) as (H, W) float32 in [0, 1].
+
+    See :func:`to_unit_grey` for the value mapping. Raises UserError naming the file when it is
+    missing, unreadable or not an image.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"{path}: no such image file")
+    try:
+        data = np.fromfile(path, np.uint8)
+    except OSError as err:
+        raise UserError(f"{path}: cannot read the file: {err}") from err
+    image = cv2.imdecode(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR) if data.size else None
+    if image is None:
+        raise UserError(f"{path}: not an image file OpenCV can decode (PNG, TIFF, JPEG, ...)")
+    return to_unit_grey(image, str(path))
+
+
+def crop_to_cells(image: np.ndarray) -> np.ndarray:
+    """(H, W) -> (8 floor(H/8), 8 floor(W/8)): the top-left part, pixel coordinates unchanged."""
+    h, w = image.shape[:2]
+    return image[: h - h % CELL, : w - w % CELL]
+
+
+def check_size(image: np.ndarray, name: str) -> None:
+    """UserError naming ``name`` if the image is smaller than MIN_SIZE x MIN_SIZE (which a crop
+    to multiples of 8 keeps at least MIN_SIZE, as MIN_SIZE is a multiple of 8)."""
+    h, w = image.shape[:2]
+    if h < MIN_SIZE or w < MIN_SIZE:
+        raise UserError(
+            f"{name}: image of {h}x{w} pixels is too small; registration needs at least "
+            f"{MIN_SIZE}x{MIN_SIZE}"
+        )
+
+
+@dataclass(frozen=True)
+class Registration:
+    """Outcome of :func:`register_images`.
+
+    Attributes:
+        homography: (3, 3) float64 thermal -> visible pixels, H[2, 2] = 1; None on failure.
+        reason: "" on success, else why the estimate failed.
+        src_points: (M, 2) float64 matched thermal points (x, y).
+        dst_points: (M, 2) float64 their visible counterparts (the weighted pipeline's
+            pseudo-targets).
+        inliers: (M,) bool.
+        warning: "" or why the estimate is implausible (see :func:`implausibility`); such an
+            estimate is kept, as the evaluation keeps it.
+    """
+
+    homography: np.ndarray | None
+    reason: str
+    src_points: np.ndarray
+    dst_points: np.ndarray
+    inliers: np.ndarray
+    warning: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return self.homography is not None
+
+    @property
+    def n_matches(self) -> int:
+        return len(self.src_points)
+
+    @property
+    def n_inliers(self) -> int:
+        return int(self.inliers.sum())
+
+
+def check_pipeline(pipeline: str, learned: bool, method: str) -> None:
+    """UserError unless ``pipeline`` is known and, for "weighted", ``method`` is learned."""
+    if pipeline not in PIPELINES:
+        raise UserError(f"unknown pipeline {pipeline!r}; known: {', '.join(PIPELINES)}")
+    if pipeline == "weighted" and not learned:
+        raise UserError(
+            f"the weighted pipeline needs a learned checkpoint's dense maps; {method!r} has "
+            "none (use --pipeline classical)"
+        )
+
+
+def register_images(
+    thermal: np.ndarray,
+    visible: np.ndarray,
+    method: FeatureMethod,
+    pipeline: Pipeline,
+    params: EvaluateParams,
+    names: tuple[str, str] = ("thermal", "visible"),
+) -> Registration:
+    """Estimate the thermal -> visible homography of two images.
+
+    Args:
+        thermal: (H, W) float32 in [0, 1], the source.
+        visible: (H', W') float32 in [0, 1], the target (same size as ``thermal`` for the
+            weighted pipeline, after the crop of learned methods).
+        method: a feature method; a :class:`Learned` one gets both images cropped to
+            multiples of 8.
+        pipeline: "classical" (any method) or "weighted" (learned methods).
+        params: the evaluation's settings (``classical``, ``weighted``).
+        names: the images' names in error messages (e.g. their files).
+
+    Returns:
+        :class:`Registration`; a failed estimate is ``homography=None`` with a reason.
+
+    Raises:
+        UserError: an image too small, a weighted pipeline without dense maps or with images of
+            different sizes.
+    """
+    learned = isinstance(method, Learned)
+    check_pipeline(pipeline, learned, method.name)
+    for image, name in zip((thermal, visible), names, strict=True):
+        check_size(image, name)
+    if learned:
+        thermal, visible = crop_to_cells(thermal), crop_to_cells(visible)
+    if pipeline == "weighted" and thermal.shape != visible.shape:
+        raise UserError(
+            f"the weighted pipeline needs two images of the same size: {names[0]} is "
+            f"{thermal.shape[0]}x{thermal.shape[1]}, {names[1]} is "
+            f"{visible.shape[0]}x{visible.shape[1]} (after cropping to multiples of {CELL}); "
+            "resize one or use --pipeline classical"
+        )
+    fs, ft = method(thermal), method(visible)
+    if pipeline == "classical":
+        r = params.classical
+        result = classical_register(
+            fs.keypoints, fs.descriptors, ft.keypoints, ft.descriptors, fs.binary,
+            r.threshold, r.confidence, r.max_iters, r.seed,
+        )  # fmt: skip
+        src = np.asarray(fs.keypoints, np.float64)[result.matches[:, 0]].reshape(-1, 2)
+        dst = np.asarray(ft.keypoints, np.float64)[result.matches[:, 1]].reshape(-1, 2)
+        h = result.homography
+        warning = "" if h is None else implausibility(h, thermal.shape)
+        return Registration(h, result.reason, src, dst, result.inliers, warning)
+    if fs.dense is None or ft.dense is None:
+        raise UserError(f"{method.name}: the weighted pipeline needs dense maps")
+    est = weighted_pipeline(params)(fs.dense, ft.dense, thermal.shape)
+    src = est.src_points[0].double().cpu().numpy()
+    dst = est.dst_points[0].double().cpu().numpy()
+    inliers = est.inliers[0].cpu().numpy() > 0.5
+    if not bool(est.ok[0]):
+        return Registration(None, "weighted RANSAC or DLT failed", src, dst, inliers)
+    h = est.homography[0].double().cpu().numpy()
+    return Registration(h, "", src, dst, inliers, implausibility(h, thermal.shape))
+
+
+def implausibility(homography: np.ndarray, source_shape: tuple[int, int]) -> str:
+    """Why a (3, 3) source -> target homography cannot be two views of one plane, or "".
+
+    The source image's corners must stay in front of the camera (positive homogeneous w, so
+    their image stays a convex quadrilateral), keep their orientation (no mirror image) and
+    keep an area within a factor MAX_AREA_RATIO of the source's.
+    """
+    h, w = source_shape
+    corners = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], np.float64)
+    homogeneous = np.c_[corners, np.ones(4)] @ np.asarray(homography, np.float64).T
+    if not np.isfinite(homogeneous).all() or (homogeneous[:, 2] <= 0).any():
+        return "it maps part of the thermal image through the horizon (to infinity)"
+    warped = homogeneous[:, :2] / homogeneous[:, 2:]  # (4, 2), clockwise on screen (y down)
+    edges = np.roll(warped, -1, axis=0) - warped  # (4, 2): corner i -> corner i + 1
+    following = np.roll(edges, -1, axis=0)
+    turns = edges[:, 0] * following[:, 1] - edges[:, 1] * following[:, 0]  # (4,) z of cross
+    if not (turns > 0).all():  # with every w > 0 the quadrilateral is convex: all or none
+        return "it mirrors the thermal image (or collapses it onto a line)"
+    x, y = warped[:, 0], warped[:, 1]
+    area = 0.5 * abs(float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y)))  # shoelace
+    ratio = area / max((w - 1) * (h - 1), 1)
+    if not 1 / MAX_AREA_RATIO <= ratio <= MAX_AREA_RATIO:
+        return f"it scales the thermal image's area by {ratio:.3g}"
+    return ""
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """A resolved ``--method``: the name in outputs, the kind and ``get_method`` options."""
+
+    name: str
+    kind: str
+    options: dict[str, Any]
+
+    @property
+    def learned(self) -> bool:
+        return self.kind == "learned"
+
+    def build(self) -> FeatureMethod:
+        """The feature method (loads a checkpoint)."""
+        return get_method(self.kind, **self.options)
+
+
+def resolve_method(method: str, params: EvaluateParams) -> MethodSpec:
+    """What ``--method`` names, in this order: a checkpoint file (a path, or a name ending in
+    .pt/.ckpt), an entry of params ``evaluate.methods`` (its kind, source and options, as the
+    evaluate stage builds it), or a baseline kind (sift, orb, lghd, superpoint)."""
+    # Learned methods are built as the evaluate stage builds them (its inference settings).
+    learned = {"fast": params.fast_inference}
+    if method.endswith((".pt", ".ckpt")) or "/" in method or Path(method).is_file():
+        path = Path(method)
+        return MethodSpec(path.stem, "learned", {"checkpoint": path, "name": path.stem, **learned})
+    if method in params.methods:
+        spec = params.methods[method]
+        options = dict(spec.options)
+        if spec.kind == "learned":
+            options.update(checkpoint=spec.source, name=method, **learned)
+        return MethodSpec(method, spec.kind, options)
+    if method in METHODS and method != "learned":
+        return MethodSpec(method, method, {})
+    baselines = [m for m in METHODS if m != "learned"]
+    raise UserError(
+        f"--method {method!r}: not a checkpoint file, an evaluate.methods entry "
+        f"({', '.join(sorted(params.methods))}) or a baseline ({', '.join(baselines)})"
+    )
+
+
+@dataclass(frozen=True)
+class RegisterOutput:
+    """What :func:`register_files` computed and wrote."""
+
+    registration: Registration
+    record: dict[str, Any]
+    files: dict[str, Path]
+
+
+def register_files(
+    thermal_path: str | Path,
+    visible_path: str | Path,
+    method: str,
+    pipeline: Pipeline | None,
+    params: EvaluateParams,
+    out_dir: str | Path,
+) -> RegisterOutput:
+    """Register two image files and write ``homography.json``, ``overlay.png`` and
+    ``matches.png`` to ``out_dir``. ``pipeline`` None picks "weighted" for learned checkpoints,
+    "classical" otherwise.
+
+    Raises:
+        UserError: a bad input (naming the file) before any work, or a failed estimate (after
+            writing ``homography.json`` with ``"ok": false`` and ``matches.png``).
+    """
+    from xspec.report.registration_figures import draw_matches, draw_overlay
+
+    spec = resolve_method(method, params)
+    pipeline = pipeline or ("weighted" if spec.learned else "classical")
+    check_pipeline(pipeline, spec.learned, spec.name)
+    names = (str(thermal_path), str(visible_path))
+    thermal, visible = read_image(thermal_path), read_image(visible_path)
+    for image, name in zip((thermal, visible), names, strict=True):
+        check_size(image, name)
+    result = register_images(thermal, visible, spec.build(), pipeline, params, names)
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    files = {"json": out / "homography.json", "matches": out / "matches.png"}
+    record = {
+        "H": None if result.homography is None else result.homography.tolist(),
+        "direction": DIRECTION,
+        "ok": result.ok,
+        "reason": result.reason,
+        "warning": result.warning,
+        "method": spec.name,
+        "kind": spec.kind,
+        "pipeline": pipeline,
+        "n_matches": result.n_matches,
+        "n_inliers": result.n_inliers,
+        "inputs": {
+            "thermal": {"path": names[0], "shape": list(thermal.shape)},
+            "visible": {"path": names[1], "shape": list(visible.shape)},
+        },
+        "settings": getattr(params, pipeline).model_dump(),
+    }
+    files["json"].write_text(json.dumps(record, indent=1) + "\n")
+    _write_png(files["matches"], draw_matches(thermal, visible, result))
+    if not result.ok:
+        raise UserError(
+            f"registering {names[0]} onto {names[1]} with {spec.name} ({pipeline}) failed: "
+            f"{result.reason} ({result.n_matches} matches, {result.n_inliers} inliers; see "
+            f"{files['matches']})"
+        )
+    files["overlay"] = out / "overlay.png"
+    _write_png(files["overlay"], draw_overlay(visible, thermal, result.homography))
+    return RegisterOutput(result, record, files)
+
+
+def _write_png(path: Path, image: np.ndarray) -> None:
+    ok, data = cv2.imencode(".png", image)
+    if not ok:
+        raise UserError(f"{path}: could not encode the figure")
+    path.write_bytes(data.tobytes())
