@@ -166,3 +166,58 @@ stages:
       metrics:
         - metrics/evaluate/${key}.json:
             cache: false
+
+  # The results database, the paper's tables (reports/sql/*.sql rendered with the paper's
+  # numbers) and figures. results/evaluate and metrics/evaluate hold every evaluate@ stage's
+  # outputs, so the report reruns after any of them. The reports of the default run are
+  # committed (cache: false).
+  report:
+    cmd: >-
+      python stages/report.py --params params.yaml --split data/split.json
+      --results results/evaluate --summaries metrics/evaluate --sql reports/sql
+      --paper reports/paper_numbers.yaml --db reports/results.duckdb --tables reports/tables.md
+      --figures reports/figures --metrics metrics/report.json
+    deps:
+      - stages/report.py
+      - xspec/results.py
+      - xspec/report/tables.py
+      - xspec/report/formats.py
+      - xspec/report/bootstrap.py
+      - xspec/report/figures.py
+      - xspec/report/overlays.py
+      - xspec/methods
+      - xspec/registration/classical.py
+      - xspec/feature_metrics.py
+      - xspec/metrics.py
+      - xspec/model/network.py
+      - xspec/model/fold.py
+      - xspec/model/io.py
+      - xspec/data/homography.py
+      - xspec/data/hdf5.py
+      - xspec/params.py
+      - reports/sql
+      - reports/paper_numbers.yaml
+      - results/evaluate
+      - metrics/evaluate
+      - data/split.json
+      - ${data.test_images}
+      - ${evaluate.methods.transfer.source}
+    params:
+      - evaluate
+    outs:
+      - reports/results.duckdb:
+          cache: false
+      - reports/tables.md:
+          cache: false
+    metrics:
+      - metrics/report.json:
+          cache: false
+    plots:
+      - reports/figures/ace_boxplot.png:
+          cache: false
+      - reports/figures/success_curves.png:
+          cache: false
+      - reports/figures/alignment_overlays.png:
+          cache: false
+      - reports/figures/matches.png:
+          cache: false

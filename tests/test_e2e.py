@@ -165,6 +165,45 @@ def test_repro_evaluates_every_method(project: Path) -> None:
             assert 0.0 <= summary[pipeline]["success@10"] <= 1.0
 
 
+def test_repro_reports_results_in_duckdb(project: Path) -> None:
+    """The report stage: every evaluate row in the database, `xspec query` on it, the tables,
+    the headline metrics and the figures."""
+    import duckdb
+
+    evaluate = yaml.safe_load((project / "params.yaml").read_text())["evaluate"]
+    n_test = len(read_split(project / "data/split.json").test.keys)
+    con = duckdb.connect(str(project / "reports/results.duckdb"), read_only=True)
+    try:
+        assert con.execute("SELECT count(*) FROM runs").fetchone()[0] == 1
+        for name, spec in evaluate["methods"].items():
+            rows = con.execute(
+                "SELECT count(*) FROM registration WHERE method = ?", [name]
+            ).fetchone()[0]
+            not_run = con.execute("SELECT not_run FROM methods WHERE method = ?", [name]).fetchone()
+            if spec["kind"] == "superpoint" and not spec.get("options", {}).get("weights"):
+                assert rows == 0 and "no weights file" in not_run[0]
+            else:
+                assert rows == n_test * len(spec["pipelines"]) and not_run == (None,)
+        assert con.execute("SELECT count(*) FROM matches").fetchone()[0] > 0
+    finally:
+        con.close()
+    out = _run(
+        ["xspec", "query", "SELECT method, count(*) AS n FROM registration GROUP BY ALL",
+         "--format", "json"],
+        project,
+    )  # fmt: skip
+    assert {r["method"] for r in json.loads(out)} == {
+        m for m, s in evaluate["methods"].items() if s["kind"] != "superpoint"
+    }
+    tables = (project / "reports/tables.md").read_text()
+    assert "## Table I" in tables and "## Table IV" in tables and "not run" in tables
+    metrics = json.loads((project / "metrics/report.json").read_text())
+    assert "superpoint" not in metrics
+    assert 0.0 <= metrics["sift"]["classical"]["success@10"] <= 1.0
+    for name in ("ace_boxplot", "success_curves", "alignment_overlays", "matches"):
+        assert (project / f"reports/figures/{name}.png").stat().st_size > 5_000
+
+
 def test_exp_run_set_param_reruns_only_that_variant(project: Path) -> None:
     """`dvc exp run -S` on one variant's loss weight runs that stage alone (runs last: it
     leaves the experiment's params in the workspace)."""

@@ -1,0 +1,355 @@
+"""The report's tables: SQL files under ``reports/sql/`` run on the results database, rendered
+to markdown with the paper's published numbers (real MultiPoint data) beside ours.
+
+Every table reads only the database (its ``runs.params`` gives the thresholds and the bootstrap
+seed), so ``xspec query "$(cat reports/sql/table1_success.sql)"`` shows the same numbers.
+Success rates carry 95 % percentile-bootstrap intervals over the test pairs
+(:func:`xspec.report.bootstrap.bootstrap_ci`, seeded by ``evaluate.seed``). A method that was
+not run reads "not run" in every cell, never a number.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import duckdb
+import numpy as np
+import yaml
+
+from xspec.report.bootstrap import LEVEL, RESAMPLES, bootstrap_ci
+from xspec.report.formats import markdown_table
+from xspec.results import QueryResult, ResultsError, query
+
+NOT_RUN = "not run"
+NOT_EVALUATED = "not evaluated"
+SQL_FILES = (
+    "table1_success.sql", "pair_success.sql", "table2_features.sql", "table3_threshold.sql",
+    "table4_ablation.sql", "headline.sql",
+)  # fmt: skip
+FEATURE_KEYS = ("n_keypoints", "repeatability", "matching_score", "mma", "map")
+FEATURE_HEADER = ("N_K", "Rep.", "M.Score", "MMA", "mAP")
+OURS = "ours"
+
+Interval = tuple[float, float]
+
+
+@dataclass(frozen=True)
+class Paper:
+    """The paper's numbers (``reports/paper_numbers.yaml``): a label, its test-set size, its
+    success thresholds and one list of row dicts per table (``table1`` .. ``table4``)."""
+
+    label: str
+    test_pairs: int
+    success_px: list[float]
+    tables: dict[str, list[dict[str, Any]]]
+
+
+def load_paper(path: str | Path) -> Paper:
+    """Read the paper's numbers; a missing file or key raises ResultsError naming the file."""
+    path = Path(path)
+    if not path.is_file():
+        raise ResultsError(f"{path}: the paper's numbers file is missing")
+    try:
+        raw = yaml.safe_load(path.read_text())
+        return Paper(
+            label=str(raw["label"]),
+            test_pairs=int(raw["test_pairs"]),
+            success_px=[float(e) for e in raw["success_px"]],
+            tables={t: list(raw[t]) for t in ("table1", "table2", "table3", "table4")},
+        )
+    except (yaml.YAMLError, KeyError, TypeError, ValueError) as err:
+        raise ResultsError(f"{path}: not a paper-numbers file: {err!r}") from err
+
+
+def run_sql_file(con: duckdb.DuckDBPyConnection, path: str | Path) -> QueryResult:
+    """Run one SQL file; a missing file or a failing query raises ResultsError naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise ResultsError(f"{path}: SQL file not found")
+    try:
+        return query(con, path.read_text())
+    except ResultsError as err:
+        raise ResultsError(f"{path}: {err}") from err
+
+
+def _records(result: QueryResult) -> list[dict[str, Any]]:
+    return [dict(zip(result.columns, row, strict=True)) for row in result.rows]
+
+
+def run_params(con: duckdb.DuckDBPyConnection) -> dict[str, Any]:
+    """The params of the database's run (``runs.params``, newest run)."""
+    rows = query(con, "SELECT params FROM runs ORDER BY created DESC LIMIT 1").rows
+    if not rows:
+        raise ResultsError("the results database has no run (table runs is empty)")
+    return json.loads(rows[0][0])
+
+
+def success_intervals(
+    pair_rows: Sequence[dict[str, Any]], seed: int, resamples: int = RESAMPLES
+) -> dict[tuple[str, str, float], Interval]:
+    """Bootstrap intervals of the success rates.
+
+    Args:
+        pair_rows: rows of ``pair_success.sql`` (method, pipeline, eps, pair, success), pairs
+            in key order within each (method, pipeline, eps).
+        seed: the bootstrap seed.
+
+    Returns:
+        {(method, pipeline, eps): (low, high)}.
+    """
+    groups: dict[tuple[str, str, float], list[bool]] = {}
+    for r in pair_rows:
+        groups.setdefault((r["method"], r["pipeline"], float(r["eps"])), []).append(r["success"])
+    return {k: bootstrap_ci(np.array(v, bool), seed, resamples) for k, v in groups.items()}
+
+
+def _rate(value: float | None, interval: Interval | None) -> str:
+    if value is None:
+        return NOT_RUN
+    text = f"{value:.3f}"
+    if interval is not None and all(math.isfinite(x) for x in interval):
+        text += f" [{interval[0]:.3f}, {interval[1]:.3f}]"
+    return text
+
+
+def _paper_value(value: float | None) -> str:
+    return "—" if value is None else f"{value:#.3g}"
+
+
+def _feature(key: str, value: float | None) -> str:
+    if value is None:
+        return "—"
+    return f"{value:.0f}" if key == "n_keypoints" else f"{value:#.3g}"
+
+
+def _paper_success(row: dict[str, Any], paper: Paper, eps: Sequence[float]) -> list[str]:
+    values = dict(zip(paper.success_px, row["success"], strict=True))
+    return [_paper_value(values.get(e)) for e in eps]
+
+
+def _success_rows(
+    records: Sequence[dict[str, Any]], intervals: dict[tuple[str, str, float], Interval]
+) -> tuple[list[float], dict[tuple[str, str], dict[str, Any]]]:
+    """Long rows (pipeline, method, eps, pairs, success, not_run) -> (eps list, rows by
+    (pipeline, method) with the formatted ``cells`` by eps)."""
+    eps = sorted({float(r["eps"]) for r in records})
+    rows: dict[tuple[str, str], dict[str, Any]] = {}
+    for r in records:
+        pipeline = r["pipeline"]
+        row = rows.setdefault((pipeline, r["method"]), {**r, "cells": {}})
+        key = (r["method"], pipeline, float(r["eps"]))
+        ran = r["not_run"] is None and r["pairs"] > 0
+        row["cells"][float(r["eps"])] = _rate(r["success"] if ran else None, intervals.get(key))
+    return eps, rows
+
+
+def table1(
+    records: Sequence[dict[str, Any]],
+    intervals: dict[tuple[str, str, float], Interval],
+    paper: Paper,
+) -> str:
+    """Table I: registration success, every method and pipeline, our row then the paper's."""
+    eps, rows = _success_rows(records, intervals)
+    header = ["pipeline", "method", "numbers", "pairs", *(f"ACE < {e:g} px" for e in eps)]
+    out: list[list[str]] = []
+    paper_rows = {(p["pipeline"], p["method"]): p for p in paper.tables["table1"]}
+    for pipeline in dict.fromkeys(p for p, _ in [*rows, *paper_rows]):
+        for (pl, method), row in rows.items():
+            if pl != pipeline:
+                continue
+            pairs = str(row["pairs"]) if row["not_run"] is None else NOT_RUN
+            out.append([pipeline, f"`{method}`", OURS, pairs, *(row["cells"][e] for e in eps)])
+            if (pipeline, method) in paper_rows:
+                p = paper_rows[(pipeline, method)]
+                out.append(
+                    [pipeline, p["label"], paper.label, str(paper.test_pairs),
+                     *_paper_success(p, paper, eps)]
+                )  # fmt: skip
+        for (pl, method), p in paper_rows.items():
+            if pl == pipeline and (pl, method) not in rows:
+                out.append(
+                    [pipeline, f"`{method}`", OURS, NOT_EVALUATED, *[NOT_EVALUATED] * len(eps)]
+                )
+                out.append(
+                    [pipeline, p["label"], paper.label, str(paper.test_pairs),
+                     *_paper_success(p, paper, eps)]
+                )  # fmt: skip
+    return markdown_table(header, out)
+
+
+def _feature_cells(row: dict[str, Any]) -> list[str]:
+    if row["not_run"] is not None or row["pairs"] == 0:
+        return [NOT_RUN] * len(FEATURE_KEYS)
+    return [_feature(k, row[k]) for k in FEATURE_KEYS]
+
+
+def _paper_features(row: dict[str, Any]) -> list[str]:
+    return [_feature(k, row.get(k)) for k in FEATURE_KEYS]
+
+
+def table2(records: Sequence[dict[str, Any]], paper: Paper) -> str:
+    """Table II: feature metrics on the classical pipeline, our row then the paper's."""
+    paper_rows = {p["method"]: p for p in paper.tables["table2"]}
+    header = ["method", "numbers", "pairs", *FEATURE_HEADER]
+    out: list[list[str]] = []
+    for r in records:
+        pairs = str(r["pairs"]) if r["not_run"] is None else NOT_RUN
+        out.append([f"`{r['method']}`", OURS, pairs, *_feature_cells(r)])
+        if r["method"] in paper_rows:
+            p = paper_rows[r["method"]]
+            out.append([p["label"], paper.label, str(paper.test_pairs), *_paper_features(p)])
+    return markdown_table(header, out)
+
+
+def table3(records: Sequence[dict[str, Any]], paper: Paper) -> str:
+    """Table III: MultiPoint's detection-threshold sweep, our row then the paper's."""
+    header = ["detection threshold", "method", "numbers", "pairs", *FEATURE_HEADER]
+    out: list[list[str]] = []
+    for r in records:
+        pairs = str(r["pairs"]) if r["not_run"] is None else NOT_RUN
+        out.append([f"{r['threshold']:.2g}", f"`{r['method']}`", OURS, pairs, *_feature_cells(r)])
+        for p in paper.tables["table3"]:
+            if math.isclose(float(p["threshold"]), float(r["threshold"]), rel_tol=1e-6):
+                out.append(
+                    [str(p["label"]), "MultiPoint", paper.label, str(paper.test_pairs),
+                     *_paper_features(p)]
+                )  # fmt: skip
+    return markdown_table(header, out)
+
+
+def table4(
+    records: Sequence[dict[str, Any]],
+    intervals: dict[tuple[str, str, float], Interval],
+    paper: Paper,
+) -> str:
+    """Table IV: the loss ablation on the weighted pipeline, our row then the paper's."""
+    eps, rows = _success_rows(records, intervals)
+    paper_rows = {p["method"]: p for p in paper.tables["table4"]}
+    header = ["losses", "numbers", "pairs", *(f"ACE < {e:g} px" for e in eps)]
+    out: list[list[str]] = []
+    for (_, method), row in rows.items():
+        pairs = str(row["pairs"]) if row["not_run"] is None else NOT_RUN
+        out.append([f"`{method}`", OURS, pairs, *(row["cells"][e] for e in eps)])
+        if method in paper_rows:
+            p = paper_rows[method]
+            out.append(
+                [p["label"], paper.label, str(paper.test_pairs), *_paper_success(p, paper, eps)]
+            )
+    return markdown_table(header, out)
+
+
+def headline_table(records: Sequence[dict[str, Any]]) -> str:
+    """Per method and pipeline: pairs, failures, median ACE, success under 10 px, seconds."""
+    header = [
+        "pipeline", "method", "pairs", "failed", "median ACE (px)", "ACE < 10 px",
+        "s/pair features", "s/pair registration",
+    ]  # fmt: skip
+    out = [
+        [
+            r["pipeline"], f"`{r['method']}`", str(r["pairs"]), str(r["failures"]),
+            f"{r['median_ace']:.1f}", f"{r['success_10']:.3f}",
+            f"{r['seconds_features']:.3f}", f"{r['seconds_registration']:.3f}",
+        ]
+        for r in records
+    ]  # fmt: skip
+    return markdown_table(header, out)
+
+
+def headline_metrics(table1_records: Sequence[dict[str, Any]]) -> dict[str, dict[str, dict]]:
+    """The DVC metrics: {method: {pipeline: {"success@2": rate, ...}}}; not-run methods left out.
+
+    Args:
+        table1_records: rows of ``table1_success.sql``.
+    """
+    out: dict[str, dict[str, dict]] = {}
+    for r in table1_records:
+        if r["not_run"] is not None or r["pairs"] == 0:
+            continue
+        cell = out.setdefault(r["method"], {}).setdefault(r["pipeline"], {})
+        cell[f"success@{float(r['eps']):g}"] = float(r["success"])
+    return out
+
+
+def _not_run_notes(records: Sequence[dict[str, Any]]) -> str:
+    notes = {r["method"]: r["not_run"] for r in records if r["not_run"] is not None}
+    return "".join(f"\n- `{m}` not run: {reason}" for m, reason in notes.items())
+
+
+def _preamble(params: dict[str, Any], pairs: int, paper: Paper) -> str:
+    ev = params["evaluate"]
+    t = ev["thresholds"]
+    return (
+        "# Results\n\n"
+        "Generated by the `report` stage from `reports/results.duckdb` with the SQL files in "
+        "`reports/sql/`; do not edit by hand.\n\n"
+        f"- Test pairs per method: {pairs} (`{params['data']['test_images']}`, "
+        f"`evaluate.max_pairs` = {ev['max_pairs']}), source spectrum `{ev['source_spectrum']}`,"
+        f" one seeded homography per pair (`evaluate.seed` = {ev['seed']}).\n"
+        "- Success: share of the test pairs with mean corner error (ACE) below ε px at "
+        "512x640; a failed estimate counts as a failure. Thresholds ε = "
+        f"{', '.join(f'{e:g}' for e in t['success_px'])} (`evaluate.thresholds.success_px`).\n"
+        f"- Brackets: {LEVEL:.0%} percentile-bootstrap interval over the test pairs "
+        f"({RESAMPLES} resamples, seed `evaluate.seed` = {ev['seed']}).\n"
+        f"- Feature metrics: a match is correct within {t['correct_px']:g} px "
+        f"(`evaluate.thresholds.correct_px`), a keypoint repeated within "
+        f"{t['repeatability_px']:g} px (`evaluate.thresholds.repeatability_px`); mAP pools all "
+        "matches of a method into one ranking by descriptor distance.\n"
+        f'- Rows whose *numbers* read "{paper.label}" are the paper\'s published numbers, '
+        f"measured on the real MultiPoint data ({paper.test_pairs} test pairs); rows reading "
+        f'"{OURS}" are measured here, on this project\'s data. Compare orderings, not values.'
+        "\n"
+    )
+
+
+def render_report(con: duckdb.DuckDBPyConnection, sql_dir: str | Path, paper: Paper) -> str:
+    """All tables as one markdown document (``reports/tables.md``)."""
+    sql_dir = Path(sql_dir)
+    results = {name: _records(run_sql_file(con, sql_dir / name)) for name in SQL_FILES}
+    params = run_params(con)
+    intervals = success_intervals(results["pair_success.sql"], int(params["evaluate"]["seed"]))
+    t1 = results["table1_success.sql"]
+    pairs = max((r["pairs"] for r in t1), default=0)
+    sections = [
+        _preamble(params, pairs, paper),
+        "## Table I: registration success\n\n" + table1(t1, intervals, paper)
+        + _not_run_notes(t1),
+        "## Table II: feature metrics, classical pipeline\n\n"
+        + table2(results["table2_features.sql"], paper),
+        "## Table III: MultiPoint detection threshold, classical pipeline\n\n"
+        + table3(results["table3_threshold.sql"], paper),
+        "## Table IV: task-loss ablation, weighted pipeline\n\n"
+        + table4(results["table4_ablation.sql"], intervals, paper),
+        "## Summary per method and pipeline\n\n" + headline_table(results["headline.sql"]),
+    ]  # fmt: skip
+    return "\n".join(s.rstrip("\n") + "\n" for s in sections)
+
+
+def write_report(
+    db_path: str | Path,
+    sql_dir: str | Path,
+    paper_path: str | Path,
+    tables_path: str | Path,
+    metrics_path: str | Path,
+) -> dict[str, dict[str, dict]]:
+    """Write ``tables.md`` and the headline metrics JSON; returns the metrics."""
+    from xspec.results import open_database
+
+    paper = load_paper(paper_path)
+    con = open_database(db_path)
+    try:
+        text = render_report(con, sql_dir, paper)
+        metrics = headline_metrics(_records(run_sql_file(con, Path(sql_dir) / SQL_FILES[0])))
+    finally:
+        con.close()
+    for path, content in (
+        (Path(tables_path), text),
+        (Path(metrics_path), json.dumps(metrics, indent=1, sort_keys=False) + "\n"),
+    ):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text(content)
+    return metrics

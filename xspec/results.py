@@ -1,0 +1,345 @@
+"""The results database: DuckDB tables built from the per-pair CSV files of the evaluate stages.
+
+Tables (one row per ...):
+
+- ``registration``: pair and pipeline of a method. ``method, pipeline, pair, flight`` (VARCHAR),
+  ``ace`` (DOUBLE px, ``+inf`` for a failure), ``n_matches, n_inliers`` (INTEGER), ``failed``
+  (BOOLEAN), ``reason`` (VARCHAR, '' when none), ``seconds_features, seconds_registration,
+  seconds`` (DOUBLE, ``seconds`` their sum), ``h_gt_0..8, h_est_0..8`` (DOUBLE, row-major 3x3
+  source -> target; ``h_est_*`` NULL for a failure).
+- ``features``: pair of a method on the classical pipeline. ``method, pair, flight``,
+  ``n_keypoints`` (mean of the two images), ``repeatability, matching_score, mma`` (DOUBLE, NULL
+  where undefined, e.g. MMA without a match).
+- ``matches``: mutual-nearest-neighbour match of the classical pipeline. ``method, pair``,
+  ``distance`` (DOUBLE, L2 or Hamming bits), ``correct`` (BOOLEAN), ``idx`` (BIGINT, the match's
+  row number in its method's file, 0-based: the tie-break of the mAP ranking, as Python's stable
+  sort in :func:`xspec.feature_metrics.mean_average_precision`).
+- ``methods``: method of ``evaluate.methods`` that was given. ``method``, ``position`` (its
+  place in params), ``kind, source``, ``pipelines`` (VARCHAR[]), ``options`` (JSON),
+  ``threshold`` (DOUBLE, the learned detector's heatmap threshold, NULL for a baseline),
+  ``not_run`` (VARCHAR reason, NULL when the method ran).
+- ``runs``: the one run the rows come from. ``run`` (VARCHAR, a hash of rev and params),
+  ``created`` (TIMESTAMP, UTC), ``git_rev`` (VARCHAR), ``params`` (JSON, the whole params.yaml).
+
+NaN in a CSV becomes NULL (so ``avg`` is the per-pair mean over defined values, as ``nanmean``);
+a NaN ACE becomes ``+inf`` (a failure, as :func:`xspec.feature_metrics.success_rates` counts it).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import os
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import duckdb
+
+from xspec.errors import UserError
+from xspec.params import Params
+
+H_COLUMNS = [f"h_gt_{i}" for i in range(9)] + [f"h_est_{i}" for i in range(9)]
+
+# Column types of the CSV files as xspec.evaluate.write_rows writes them (same order).
+REGISTRATION_CSV: dict[str, str] = {
+    "method": "VARCHAR", "pipeline": "VARCHAR", "pair": "VARCHAR", "flight": "VARCHAR",
+    "ace": "DOUBLE", "n_matches": "INTEGER", "n_inliers": "INTEGER", "failed": "BOOLEAN",
+    "reason": "VARCHAR", "seconds_features": "DOUBLE", "seconds_registration": "DOUBLE",
+    **dict.fromkeys(H_COLUMNS, "DOUBLE"),
+}  # fmt: skip
+FEATURES_CSV: dict[str, str] = {
+    "method": "VARCHAR", "pair": "VARCHAR", "flight": "VARCHAR", "n_keypoints": "DOUBLE",
+    "repeatability": "DOUBLE", "matching_score": "DOUBLE", "mma": "DOUBLE",
+}  # fmt: skip
+MATCHES_CSV: dict[str, str] = {
+    "method": "VARCHAR", "pair": "VARCHAR", "distance": "DOUBLE", "correct": "BOOLEAN",
+}  # fmt: skip
+
+SCHEMA = f"""
+CREATE TABLE runs (run VARCHAR PRIMARY KEY, created TIMESTAMP, git_rev VARCHAR, params JSON);
+CREATE TABLE methods (
+    method VARCHAR PRIMARY KEY, position INTEGER, kind VARCHAR, source VARCHAR,
+    pipelines VARCHAR[], options JSON, threshold DOUBLE, not_run VARCHAR
+);
+CREATE TABLE registration (
+    method VARCHAR NOT NULL, pipeline VARCHAR NOT NULL, pair VARCHAR NOT NULL, flight VARCHAR,
+    ace DOUBLE NOT NULL, n_matches INTEGER, n_inliers INTEGER, failed BOOLEAN NOT NULL,
+    reason VARCHAR, seconds_features DOUBLE, seconds_registration DOUBLE, seconds DOUBLE,
+    {", ".join(f"{c} DOUBLE" for c in H_COLUMNS)},
+    PRIMARY KEY (method, pipeline, pair)
+);
+CREATE TABLE features (
+    method VARCHAR NOT NULL, pair VARCHAR NOT NULL, flight VARCHAR, n_keypoints DOUBLE,
+    repeatability DOUBLE, matching_score DOUBLE, mma DOUBLE, PRIMARY KEY (method, pair)
+);
+CREATE TABLE matches (
+    method VARCHAR NOT NULL, pair VARCHAR NOT NULL, distance DOUBLE, correct BOOLEAN NOT NULL,
+    idx BIGINT NOT NULL
+);
+"""
+
+
+def _nan_to_null(column: str) -> str:
+    return f"CASE WHEN isnan({column}) THEN NULL ELSE {column} END AS {column}"
+
+
+# How each table selects from its CSV (read_csv aliased as ``f``).
+_SELECT = {
+    "registration": (
+        "SELECT method, pipeline, pair, coalesce(flight, '') AS flight, "
+        "CASE WHEN isnan(ace) THEN 'inf'::DOUBLE ELSE ace END AS ace, n_matches, n_inliers, "
+        "failed OR NOT isfinite(ace) AS failed, coalesce(reason, '') AS reason, "
+        "seconds_features, seconds_registration, "
+        "seconds_features + seconds_registration AS seconds, "
+        + ", ".join(_nan_to_null(c) for c in H_COLUMNS)
+        + " FROM f"
+    ),
+    "features": (
+        "SELECT method, pair, coalesce(flight, '') AS flight, "
+        + ", ".join(
+            _nan_to_null(c) for c in ("n_keypoints", "repeatability", "matching_score", "mma")
+        )
+        + " FROM f"
+    ),
+    "matches": ("SELECT method, pair, distance, correct, row_number() OVER () - 1 AS idx FROM f"),
+}
+CSV_FILES: dict[str, tuple[str, dict[str, str]]] = {
+    "registration": ("registration.csv", REGISTRATION_CSV),
+    "features": ("features.csv", FEATURES_CSV),
+    "matches": ("matches.csv", MATCHES_CSV),
+}
+
+
+class ResultsError(UserError):
+    """Result files or a results database that cannot be used; the message names the file."""
+
+
+@dataclass(frozen=True)
+class QueryResult:
+    """The answer of a query: column names and rows (tuples of Python values)."""
+
+    columns: list[str]
+    rows: list[tuple]
+
+
+def _sql_string(value: str) -> str:
+    return "'" + value.replace("'", "''") + "'"
+
+
+def _check_header(path: Path, columns: Sequence[str]) -> None:
+    if not path.is_file():
+        raise ResultsError(f"{path}: result file not found (run its evaluate stage)")
+    with path.open(newline="") as f:
+        header = next(csv.reader(f), None)
+    if header is None:
+        raise ResultsError(f"{path}: empty file, expected the header {','.join(columns)}")
+    if header != list(columns):
+        missing = [c for c in columns if c not in header]
+        extra = [c for c in header if c not in columns]
+        raise ResultsError(
+            f"{path}: malformed CSV header: expected {','.join(columns)}; "
+            f"missing {missing or 'none'}, unexpected {extra or 'none'}"
+            + ("" if missing or extra else " (order differs)")
+        )
+
+
+def _load_csv(con: duckdb.DuckDBPyConnection, table: str, path: Path, method: str) -> int:
+    """Append one CSV to ``table``; returns the number of rows read. Errors name the file."""
+    _, types = CSV_FILES[table]
+    _check_header(path, list(types))
+    spec = "{" + ", ".join(f"{_sql_string(k)}: {_sql_string(v)}" for k, v in types.items()) + "}"
+    reader = (
+        f"read_csv({_sql_string(str(path))}, header = true, auto_detect = false, delim = ',', "
+        f"quote = '\"', escape = '\"', columns = {spec})"
+    )
+    try:
+        con.execute(
+            f"CREATE OR REPLACE TEMP TABLE staged AS WITH f AS (SELECT * FROM {reader}) "
+            f"{_SELECT[table]}"
+        )
+        wrong = con.execute(
+            "SELECT DISTINCT method FROM staged WHERE method <> ? ORDER BY method", [method]
+        ).fetchall()
+        if wrong:
+            raise ResultsError(
+                f"{path}: rows of method {[w[0] for w in wrong]} in the results of {method!r}"
+            )
+        con.execute(f"INSERT INTO {table} SELECT * FROM staged")
+        return con.execute("SELECT count(*) FROM staged").fetchone()[0]
+    except duckdb.ConstraintException as err:
+        raise ResultsError(f"{path}: duplicate or missing key values: {err}") from err
+    except duckdb.Error as err:
+        raise ResultsError(f"{path}: malformed CSV: {err}") from err
+    finally:
+        con.execute("DROP TABLE IF EXISTS staged")
+
+
+def _default_threshold() -> float:
+    import inspect
+
+    from xspec.methods.learned import Learned
+
+    return float(inspect.signature(Learned).parameters["threshold"].default)
+
+
+def _not_run(summary: Path | None) -> str | None:
+    if summary is None:
+        return None
+    if not summary.is_file():
+        raise ResultsError(f"{summary}: evaluation summary not found (run its evaluate stage)")
+    try:
+        data = json.loads(summary.read_text())
+    except json.JSONDecodeError as err:
+        raise ResultsError(f"{summary}: not valid JSON: {err}") from err
+    reason = data.get("not_run") if isinstance(data, dict) else None
+    return None if reason is None else str(reason)
+
+
+def _insert_methods(
+    con: duckdb.DuckDBPyConnection,
+    params: Params,
+    methods: Sequence[str],
+    not_run: Mapping[str, str | None],
+) -> None:
+    specs = params.evaluate.methods
+    for position, name in enumerate(m for m in specs if m in methods):
+        spec = specs[name]
+        threshold = None
+        if spec.kind == "learned":
+            threshold = float(spec.options.get("threshold") or _default_threshold())
+        con.execute(
+            "INSERT INTO methods VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+            [
+                name, position, spec.kind, spec.source, list(spec.pipelines),
+                json.dumps(spec.options), threshold, not_run.get(name),
+            ],
+        )  # fmt: skip
+
+
+def run_id(git_rev: str, params_json: str) -> str:
+    """A short, stable name of a run: sha256 of the revision and the params, 12 hex digits."""
+    return hashlib.sha256(f"{git_rev}\n{params_json}".encode()).hexdigest()[:12]
+
+
+def build_database(
+    db_path: str | Path,
+    result_dirs: Mapping[str, str | Path],
+    params: Params,
+    git_rev: str,
+    summaries: Mapping[str, str | Path] | None = None,
+) -> dict[str, int]:
+    """(Re)create the results database from the evaluate stages' CSV files.
+
+    The database is written to a temporary file next to ``db_path`` and moved over it at the
+    end, so a rebuild replaces the old rows (never duplicates them) and a reader never sees a
+    half-built file.
+
+    Args:
+        db_path: the DuckDB file to write (parent folders are created).
+        result_dirs: method name -> folder with ``registration.csv``, ``features.csv`` and
+            ``matches.csv`` (as :func:`xspec.evaluate.write_rows` writes them). Every name must
+            be in ``params.evaluate.methods``.
+        params: the validated params the rows were produced with (stored as JSON in ``runs``).
+        git_rev: the revision of the code, stored in ``runs``.
+        summaries: method name -> its summary JSON; a summary with ``not_run`` marks the method
+            "not run" (its CSV files must then hold no rows).
+
+    Returns:
+        Rows per table, e.g. ``{"registration": 96, "features": 48, "matches": 7072, ...}``.
+
+    Raises:
+        ResultsError: an unknown method, a missing or malformed CSV or summary (named), or rows
+            that contradict a "not run" summary.
+    """
+    db_path = Path(db_path)
+    unknown = sorted(set(result_dirs) - set(params.evaluate.methods))
+    if unknown:
+        raise ResultsError(
+            f"results of {unknown} given, but evaluate.methods has no such method "
+            f"(it has {sorted(params.evaluate.methods)})"
+        )
+    summaries = summaries or {}
+    not_run = {m: _not_run(Path(summaries[m]) if m in summaries else None) for m in result_dirs}
+    db_path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = db_path.with_name(f".{db_path.name}.tmp")
+    for stale in (tmp, tmp.with_name(tmp.name + ".wal")):
+        stale.unlink(missing_ok=True)
+    try:
+        con = duckdb.connect(str(tmp))
+        try:
+            counts = _fill(con, result_dirs, params, git_rev, not_run)
+        finally:
+            con.close()
+        os.replace(tmp, db_path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return counts
+
+
+def _fill(
+    con: duckdb.DuckDBPyConnection,
+    result_dirs: Mapping[str, str | Path],
+    params: Params,
+    git_rev: str,
+    not_run: Mapping[str, str | None],
+) -> dict[str, int]:
+    con.execute(SCHEMA)
+    params_json = json.dumps(params.model_dump(mode="json"), sort_keys=True)
+    con.execute(
+        "INSERT INTO runs VALUES (?, ?, ?, ?)",
+        [
+            run_id(git_rev, params_json),
+            datetime.now(timezone.utc).replace(tzinfo=None),
+            git_rev,
+            params_json,
+        ],
+    )
+    _insert_methods(con, params, list(result_dirs), not_run)
+    for method, folder in result_dirs.items():
+        n = {t: _load_csv(con, t, Path(folder) / f, method) for t, (f, _) in CSV_FILES.items()}
+        if not_run[method] is not None and any(n.values()):
+            raise ResultsError(
+                f"{folder}: {method} is marked not run ({not_run[method]}) but has result rows"
+            )
+    tables = ("registration", "features", "matches", "methods", "runs")
+    return {t: con.execute(f"SELECT count(*) FROM {t}").fetchone()[0] for t in tables}
+
+
+def open_database(db_path: str | Path) -> duckdb.DuckDBPyConnection:
+    """A read-only connection to a results database.
+
+    Raises:
+        ResultsError: the file does not exist or is not a DuckDB database.
+    """
+    db_path = Path(db_path)
+    if not db_path.is_file():
+        raise ResultsError(
+            f"{db_path}: no results database (build it with `dvc repro report`, or give --db)"
+        )
+    try:
+        return duckdb.connect(str(db_path), read_only=True)
+    except duckdb.Error as err:
+        raise ResultsError(f"{db_path}: not a readable DuckDB database: {err}") from err
+
+
+def query(
+    con: duckdb.DuckDBPyConnection, sql: str, params: Sequence[Any] | None = None
+) -> QueryResult:
+    """Run SQL and fetch everything.
+
+    Raises:
+        ResultsError: DuckDB rejected the query (its message is kept).
+    """
+    try:
+        cursor = con.execute(sql, params) if params else con.execute(sql)
+        if cursor.description is None:
+            return QueryResult([], [])
+        columns = [d[0] for d in cursor.description]
+        return QueryResult(columns, cursor.fetchall())
+    except duckdb.Error as err:
+        raise ResultsError(f"query failed: {err}") from err
