@@ -49,7 +49,8 @@ def main(argv: list[str] | None = None) -> int:
         params, args.variant, init, split, Path(args.checkpoint), Path(args.live), out
     )
     if int(os.environ.get("RANK", "0")) == 0:
-        best = max(result.history, key=lambda r: r.get("val/success", -1.0))
+        # The epoch whose weights fit kept: the best success, the latest of equals.
+        best = max(reversed(result.history), key=lambda r: r.get("val/success", -1.0))
         Path(args.metrics).parent.mkdir(parents=True, exist_ok=True)
         Path(args.metrics).write_text(json.dumps({"best": best}, indent=1) + "\n")
         print(

@@ -219,6 +219,43 @@ def test_early_stopping_after_patience(small_study: dict, tmp_path: Path, monkey
     assert result.stopped_early and result.epochs == 2
     ckpt = torch.load(tmp_path / "c.ckpt", weights_only=False)
     assert ckpt["state"]["finished"] and ckpt["state"]["epoch"] == 2
+    # Equal values keep the latest epoch's weights: the trained network, not the initial one.
     kept = _weights(tmp_path / "best.pt")
-    assert all(torch.equal(kept[k], initial[k]) for k in initial)
-    assert not all(torch.equal(v, initial[k]) for k, v in model.state_dict().items())
+    assert all(torch.equal(kept[k], v) for k, v in model.state_dict().items())
+    assert not all(torch.equal(kept[k], initial[k]) for k in initial)
+
+
+def test_kept_weights_stay_at_a_strictly_better_epoch(
+    small_study: dict, tmp_path: Path, monkeypatch
+) -> None:
+    """A monitored value that only gets worse keeps the epoch-0 weights."""
+    monkeypatch.chdir(tmp_path)
+    raw = read_yaml(small_study["params"])
+    raw["pretrain"]["train"].update(epochs=2, patience=0)
+    path = tmp_path / "p.yaml"
+    path.write_text(yaml.safe_dump(raw))
+    params = load_params(path)
+    split = read_split(small_study["split"])
+    model = MultiPoint(params.model.width, params.model.descriptor_dim)
+    initial = {k: v.clone() for k, v in model.state_dict().items() if v.is_floating_point()}
+
+    def closeness(m: torch.nn.Module, batch: dict) -> dict[str, float]:
+        state = m.state_dict()
+        return {"closeness": -sum(float((state[k] - v).abs().sum()) for k, v in initial.items())}
+
+    fit(
+        model,
+        PretrainLoss(params, "multipoint"),
+        training_pairs(split.train, params.augment, 0),
+        training_pairs(split.val, params.augment, 1),
+        params.pretrain.train,
+        tmp_path / "c.ckpt",
+        tmp_path / "live",
+        run_config={"test": "kept weights"},
+        model_config=model.config,
+        metric_fn=closeness,
+        monitor=("val/closeness", "max"),
+        best=tmp_path / "best.pt",
+    )
+    kept = _weights(tmp_path / "best.pt")
+    assert all(torch.equal(kept[k], v) for k, v in initial.items())

@@ -360,12 +360,23 @@ def _track_best(
     best: Path | None,
     model: nn.Module,
 ) -> None:
-    """Update the early-stopping state; write the weights when the monitored value improves."""
+    """Update the early-stopping state and the kept weights.
+
+    A strictly better monitored value resets the patience; an equal one counts as no progress
+    for early stopping but moves the kept weights to this later epoch. Training is kept unless
+    validation says it made things worse: with short runs whose validation success is tied
+    (e.g. at 0), the kept network is the trained one, not the starting point. (The paper's early
+    stopping never triggered; it used the trained network.)
+    """
     value = record.get(monitor[0], math.nan)
-    if state.best is None or (value < state.best if monitor[1] == "min" else value > state.best):
-        state.best, state.bad_epochs = value, 0
+    better = state.best is None or (
+        value < state.best if monitor[1] == "min" else value > state.best
+    )
+    if better or value == state.best:
         if best is not None:
             save_weights(best, _unwrap(model))
+    if better:
+        state.best, state.bad_epochs = value, 0
     else:
         state.bad_epochs += 1
 
