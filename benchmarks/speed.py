@@ -9,7 +9,8 @@
 2. Agreement of the fast path with the reference on the embedded test set: success@10 of both
    pipelines with ``fast`` on and off for one checkpoint, and the largest keypoint and descriptor
    differences. Target: success@10 within 0.01.
-3. A fine-tuning step at 240x320, batch 8, the params' width and the transfer loss: where the time
+3. A fine-tuning step at 240x320, batch 8, the transfer loss, at the params' width and at the
+   paper's width 1: where the time
    goes (network forward + backward with the direct losses, then extraction, matching, DLT and the
    task losses forward + backward). Target: the differentiable registration <= 10 % of the step.
 4. Weighted RANSAC against OpenCV's ``findHomography`` RANSAC on the same matches at the same
@@ -35,21 +36,14 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from network_speed import cpu_model, native_bf16  # noqa: E402
+from network_speed import cpu_model, median_seconds, native_bf16  # noqa: E402
 
 from xspec.model.fold import fold_batchnorm  # noqa: E402
 from xspec.model.network import MultiPoint, to_channels_last  # noqa: E402
 
 
 def median_ms(step: Callable[[], object], repeats: int, warmup: int = 1) -> float:
-    for _ in range(warmup):
-        step()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - start)
-    return 1000 * statistics.median(times)
+    return 1000 * median_seconds(step, repeats, warmup)
 
 
 def row(name: str, value: str, reference: str = "", note: str = "") -> None:
@@ -132,7 +126,7 @@ def agreement(params_path: str, checkpoint: str, pairs: int) -> None:
 # --- 3. fine-tuning step --------------------------------------------------------------------------
 
 
-def finetune_step(params_path: str, repeats: int) -> None:
+def finetune_step(params_path: str, repeats: int, width: float) -> None:
     from xspec.data.split import read_split
     from xspec.finetune import FinetuneLoss, _halves
     from xspec.losses import transfer_loss
@@ -148,7 +142,7 @@ def finetune_step(params_path: str, repeats: int) -> None:
     pairs = training_pairs(split.train, params.augment, 0)
     batch = torch.utils.data.default_collate([pairs[i] for i in range(8)])
     torch.manual_seed(0)
-    model = to_channels_last(MultiPoint(params.model.width, params.model.descriptor_dim)).train()
+    model = to_channels_last(MultiPoint(width, params.model.descriptor_dim)).train()
     direct = DirectLosses(params, weighted_detector=True)
     full = FinetuneLoss(params, "transfer")
     p = params.finetune.pipeline
@@ -194,7 +188,7 @@ def finetune_step(params_path: str, repeats: int) -> None:
     samples = [parts() for _ in range(repeats + 1)][1:]
     pipe = {k: 1000 * statistics.median(s[k] for s in samples) for k in samples[0]}
     pipeline_ms = sum(pipe.values())
-    print(f"\n3. fine-tuning step, width {params.model.width:g}, 8 pairs of 240x320, transfer loss")
+    print(f"\n3. fine-tuning step, width {width:g}, 8 pairs of 240x320, transfer loss")
     row("part", "ms", "share of step", "target: registration <= 10 %")
     row("network forward + backward, direct losses", f"{net:.0f}", f"{net / total:.1%}")
     for name, ms in pipe.items():
@@ -260,7 +254,9 @@ def main() -> None:
     if "2" in args.only and args.agreement_pairs:
         agreement(args.params, args.checkpoint, args.agreement_pairs)
     if "3" in args.only:
-        finetune_step(args.params, args.repeats)
+        for w in sorted({1.0, width}):
+            # width 1 steps take ~10x longer: fewer repeats
+            finetune_step(args.params, args.repeats if w < 1 else min(args.repeats, 2), w)
     if "4" in args.only:
         ransac(args.repeats)
 

@@ -205,10 +205,13 @@ def test_repro_reports_results_in_duckdb(project: Path) -> None:
 
 
 def test_exp_run_set_param_reruns_only_that_variant(project: Path) -> None:
-    """`dvc exp run -S` on one variant's loss weight runs that stage alone (runs last: it
-    leaves the experiment's params in the workspace)."""
+    """`dvc exp run -S` on one variant's loss weight runs that stage and what reads its output
+    (its evaluation, the report), nothing else (runs last: it leaves the experiment's params in
+    the workspace)."""
     out = _run(["dvc", "exp", "run", "-S", "finetune.variants.transfer.loss.transfer=0.5"], project)
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
-    assert ran == {"finetune@transfer"}
+    assert "finetune@transfer" in ran
+    # Downstream stages rerun only if the kept network changed; no other variant reruns.
+    assert ran <= {"finetune@transfer", "evaluate@transfer", "report"}
     assert yaml.safe_load((project / "params.yaml").read_text())["finetune"]["variants"][
         "transfer"]["loss"]["transfer"] == 0.5  # fmt: skip

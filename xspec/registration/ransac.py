@@ -20,7 +20,7 @@ from torch import Tensor
 from xspec.registration.estimate import weighted_dlt
 
 SAMPLE_SIZE = 4
-FIRST_BATCH = 64  # hypotheses in the first batch; later batches double
+FIRST_BATCH = 128  # hypotheses in the first batch (a batch costs little more than its overhead)
 PREVIEW_SIZE = 128  # matches every hypothesis is first scored on, when there are many more
 PREVIEW_KEEP = 8  # hypotheses of a batch then scored on all matches
 
@@ -57,36 +57,49 @@ def ransac_iterations(
 def sample_minimal_sets(
     sample_weights: Tensor, num: int, generator: torch.Generator | None = None
 ) -> Tensor:
-    """``num`` minimal samples of 4 distinct indices, drawn with probability proportional to
-    ``sample_weights`` (N,) (at least 4 positive): (num, 4) int64.
+    """``num`` minimal samples of 4 distinct indices, drawn in proportion to ``sample_weights``
+    (N,) (at least 4 positive): (num, 4) int64.
 
-    Each sample is 4 sequential draws without replacement. They are made as draws with
-    replacement by inverting the weights' cumulative sum (cheap: 4 uniforms per sample); samples
-    with a repeated index are drawn again, and the few still repeating after that (possible only
-    when little weight is spread over few matches) fall back to ``torch.multinomial``. Redrawing
-    a sample with a repeat leaves the distribution of the distinct samples as sequential drawing
-    without replacement gives it.
+    Each sample is 4 draws with replacement, by inverting the weights' cumulative sum (cheap: 4
+    uniforms per sample); samples with a repeated index are drawn again. A set of 4 distinct
+    matches is therefore drawn with probability proportional to the product of their weights
+    (for uniform weights: uniformly, as in plain RANSAC). This is close to, but not the same as,
+    4 sequential draws without replacement (``torch.multinomial``), which the few samples still
+    repeating after 8 redraws (possible only when the weight sits on very few matches) use.
     """
-    probs = sample_weights.double()
-    cdf = probs.cumsum(0)
-    last = int(torch.nonzero(probs > 0)[-1])  # guards u * total rounding up to the total
+    return _MinimalSampler(sample_weights, generator)(num)
 
-    def draw(k: int) -> Tensor:
-        u = torch.rand(k, SAMPLE_SIZE, dtype=torch.float64, device=probs.device,
-                       generator=generator) * cdf[-1]
-        return torch.searchsorted(cdf, u, right=True).clamp_max_(last)
 
-    idx = draw(num)
-    for _ in range(8):
+class _MinimalSampler:
+    """:func:`sample_minimal_sets` with the cumulative sum computed once for many batches."""
+
+    def __init__(self, sample_weights: Tensor, generator: torch.Generator | None) -> None:
+        self.probs = sample_weights.double()
+        self.cdf = self.probs.cumsum(0)
+        # guards u * total rounding up to the total
+        self.last = int(torch.nonzero(self.probs > 0)[-1])
+        self.generator = generator
+
+    def _draw(self, k: int) -> Tensor:
+        u = torch.rand(
+            k, SAMPLE_SIZE, dtype=torch.float64, device=self.cdf.device, generator=self.generator
+        )
+        return torch.searchsorted(self.cdf, u.mul_(self.cdf[-1]), right=True).clamp_max_(self.last)
+
+    def __call__(self, num: int) -> Tensor:
+        idx = self._draw(num)
+        for _ in range(8):
+            repeats = _has_repeats(idx)
+            if not bool(repeats.any()):
+                return idx
+            idx[repeats] = self._draw(int(repeats.sum()))
         repeats = _has_repeats(idx)
-        if not bool(repeats.any()):
-            return idx
-        idx[repeats] = draw(int(repeats.sum()))
-    repeats = _has_repeats(idx)
-    if bool(repeats.any()):
-        rows = probs.expand(int(repeats.sum()), -1)
-        idx[repeats] = torch.multinomial(rows, SAMPLE_SIZE, replacement=False, generator=generator)
-    return idx
+        if bool(repeats.any()):
+            rows = self.probs.expand(int(repeats.sum()), -1)
+            idx[repeats] = torch.multinomial(
+                rows, SAMPLE_SIZE, replacement=False, generator=self.generator
+            )
+        return idx
 
 
 def _has_repeats(idx: Tensor) -> Tensor:
@@ -121,10 +134,14 @@ def minimal_homographies(src: Tensor, dst: Tensor) -> tuple[Tensor, Tensor]:
     b = torch.cat([u, v], dim=1)
     h, info = torch.linalg.solve_ex(a, b)
     hn = torch.cat([h, torch.ones_like(h[:, :1])], dim=1).reshape(-1, 3, 3)
-    # Undo the normalisation: H = T_d^-1 Hn T_s.
-    t_s = _similarity(ts, ss)
-    t_d_inv = _similarity(td, sd, inverse=True)
-    hom = t_d_inv @ hn @ t_s
+    # Undo the normalisation, H = T_d^-1 Hn T_s, with T(p) = (p - c) s written out:
+    # right factor scales the first two columns and shifts the third, left factor the rows.
+    cs, cd = ts[:, 0], td[:, 0]  # (K, 2)
+    a, bd = ss[:, 0], sd[:, 0]  # (K, 1)
+    m = torch.cat(
+        [hn[:, :, :2] * a[:, None], hn[:, :, 2:] - a[:, None] * (hn[:, :, :2] @ cs[..., None])], 2
+    )
+    hom = torch.cat([m[:, :2] / bd[:, None] + cd[..., None] * m[:, 2:], m[:, 2:]], 1)
     hom = hom / hom[:, 2:, 2:]
     ok = (info == 0) & hom.flatten(1).isfinite().all(dim=1)
     ok &= ~_collinear_triplets(torch.cat([s, d])).reshape(2, -1).any(dim=0)
@@ -138,21 +155,6 @@ def _centre_scale(points: Tensor) -> tuple[Tensor, Tensor]:
     centre = points.mean(dim=1, keepdim=True)
     spread = (points - centre).norm(dim=-1).mean(dim=1, keepdim=True)[..., None]
     return centre, 1.4142135623730951 / spread.clamp_min(1e-12)
-
-
-def _similarity(centre: Tensor, scale: Tensor, inverse: bool = False) -> Tensor:
-    """(K, 3, 3) matrix of p -> (p - centre) * scale, or of its inverse."""
-    k = centre.shape[0]
-    m = torch.zeros(k, 3, 3, dtype=centre.dtype, device=centre.device)
-    sc, c = scale[:, 0, 0], centre[:, 0]
-    if inverse:
-        m[:, 0, 0] = m[:, 1, 1] = 1 / sc
-        m[:, :2, 2] = c
-    else:
-        m[:, 0, 0] = m[:, 1, 1] = sc
-        m[:, :2, 2] = -c * sc[:, None]
-    m[:, 2, 2] = 1
-    return m
 
 
 _TRIPLETS = ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))
@@ -195,7 +197,11 @@ def squared_errors(homographies: Tensor, src: Tensor, dst: Tensor) -> Tensor:
 
 
 def _score(
-    hyps: Tensor, ok: Tensor, src: Tensor, dst: Tensor, threshold_sq: float,
+    hyps: Tensor,
+    ok: Tensor,
+    src: Tensor,
+    dst: Tensor,
+    threshold_sq: float,
     preview: Tensor | None,
 ) -> tuple[int, int, Tensor]:
     """Best hypothesis of a batch: (inlier count, index, (N,) inliers).
@@ -235,9 +241,9 @@ def weighted_ransac(
     hypotheses are first scored on a fixed random subset of ``PREVIEW_SIZE`` matches and only the
     best ``PREVIEW_KEEP`` of them on all (a preemptive test in the spirit of Nister's preemptive
     RANSAC; it can pass over a hypothesis that a full count would have kept, never changes what
-    the stopping rule measures). Hypotheses come in batches that start small and double up to
-    ``batch_hypotheses``, so an easy pair stops after a few dozen, as OpenCV's RANSAC does.
-    With ``refine`` the best is re-estimated by the (unweighted) DLT on its inliers, and the
+    the stopping rule measures). Hypotheses come in batches that start at ``FIRST_BATCH`` and
+    double up to ``batch_hypotheses``, so an easy pair stops after the first batch. With
+    ``refine`` the best is re-estimated by the (unweighted) DLT on its inliers, and the
     refit is kept if it has at least as many inliers.
 
     Args:
@@ -264,6 +270,7 @@ def weighted_ransac(
     src, dst = src.detach(), dst.detach()
     probs = torch.where(valid, sample_weights.detach(), 0.0).double()
     total = probs.sum()
+    sampler = _MinimalSampler(probs, generator)
 
     best_count, best_h, best_inliers = 0, eye, failure.inliers
     threshold_sq = float(threshold_px) ** 2
@@ -274,7 +281,7 @@ def weighted_ransac(
     while drawn < min(needed, max_iters):
         k = int(min(batch, max_iters - drawn, math.ceil(needed) - drawn))
         batch = min(2 * batch, batch_hypotheses)
-        idx = sample_minimal_sets(probs, k, generator)
+        idx = sampler(k)
         hyps, ok = minimal_homographies(src[idx], dst[idx])
         count, j, inliers = _score(hyps, ok, src, dst, threshold_sq, preview)
         drawn += k
