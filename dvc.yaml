@@ -185,8 +185,12 @@ stages:
       - xspec/report/bootstrap.py
       - xspec/report/figures.py
       - xspec/report/overlays.py
+      - xspec/report/registration_figures.py
+      - xspec/register.py
+      - xspec/evaluate.py
       - xspec/methods
-      - xspec/registration/classical.py
+      - xspec/registration
+      - xspec/data/split.py
       - xspec/feature_metrics.py
       - xspec/metrics.py
       - xspec/model/network.py

@@ -25,6 +25,7 @@ from xspec.results import (
     FEATURES_CSV,
     MATCHES_CSV,
     REGISTRATION_CSV,
+    SCHEMA,
     ResultsError,
     build_database,
     open_database,
@@ -329,18 +330,16 @@ class TestSql:
         distance = rng.integers(0, 5, 500).astype(float)
         correct = rng.random(500) < 0.2
         con = duckdb.connect()
-        con.execute("CREATE TABLE matches (method VARCHAR, distance DOUBLE, correct BOOLEAN, "
-                    "idx BIGINT)")  # fmt: skip
+        con.execute(SCHEMA)
         con.executemany(
-            "INSERT INTO matches VALUES ('m', ?, ?, ?)",
+            "INSERT INTO matches VALUES ('m', 'p', ?, ?, ?)",
             [
                 (float(d), bool(c), i)
                 for i, (d, c) in enumerate(zip(distance, correct, strict=True))
             ],
         )
-        sql = (SQL / "table2_features.sql").read_text()
-        ap_query = sql[sql.index("WITH ranked") : sql.index("per_pair AS")].rstrip().rstrip(",")
-        got = con.execute(ap_query + " SELECT map FROM ap").fetchone()[0]
+        con.execute("INSERT INTO features VALUES ('m', 'p', '', 10, 0.5, 0.1, 0.2)")
+        got = con.execute("SELECT map FROM method_features WHERE method = 'm'").fetchone()[0]
         assert got == pytest.approx(mean_average_precision([distance], [correct]), abs=1e-12)
 
     def test_table4_and_headline(self, study: Study) -> None:

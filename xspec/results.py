@@ -18,6 +18,9 @@ Tables (one row per ...):
   place in params), ``kind, source``, ``pipelines`` (VARCHAR[]), ``options`` (JSON),
   ``threshold`` (DOUBLE, the learned detector's heatmap threshold, NULL for a baseline),
   ``not_run`` (VARCHAR reason, NULL when the method ran).
+- ``method_features`` (a view): one row per method with classical features: ``pairs``,
+  ``n_keypoints, repeatability, matching_score, mma`` (per-pair means over defined values) and
+  ``map`` (pooled over all the method's matches), the numbers of Tables II and III.
 - ``runs``: the one run the rows come from. ``run`` (VARCHAR, a hash of rev and params),
   ``created`` (TIMESTAMP, UTC), ``git_rev`` (VARCHAR), ``params`` (JSON, the whole params.yaml).
 
@@ -40,6 +43,7 @@ from typing import Any
 import duckdb
 
 from xspec.errors import UserError
+from xspec.methods.learned import DEFAULT_THRESHOLD
 from xspec.params import Params
 
 H_COLUMNS = [f"h_gt_{i}" for i in range(9)] + [f"h_est_{i}" for i in range(9)]
@@ -80,6 +84,32 @@ CREATE TABLE matches (
     method VARCHAR NOT NULL, pair VARCHAR NOT NULL, distance DOUBLE, correct BOOLEAN NOT NULL,
     idx BIGINT NOT NULL
 );
+-- Per method: the classical pipeline's feature metrics (per-pair means over the pairs where they
+-- are defined, as numpy's nanmean) and mAP: all matches of a method pooled into one ranking by
+-- ascending descriptor distance (ties in file order, idx),
+--   AP = sum over ranks k of precision@k * [match k correct] / (number of correct matches),
+-- 0 when no match is correct, NULL without matches (xspec.feature_metrics.average_precision).
+CREATE VIEW method_features AS
+WITH ranked AS (
+    SELECT method, correct, sum(correct::INTEGER) OVER w AS hits, row_number() OVER w AS k
+    FROM matches
+    WINDOW w AS (PARTITION BY method ORDER BY distance, idx
+                 ROWS BETWEEN UNBOUNDED PRECEDING AND CURRENT ROW)
+),
+ap AS (
+    SELECT method,
+        CASE WHEN count_if(correct) = 0 THEN 0.0
+            ELSE sum(CASE WHEN correct THEN hits / k END) / count_if(correct) END AS map
+    FROM ranked GROUP BY method
+),
+per_pair AS (
+    SELECT method, count(*) AS pairs, avg(n_keypoints) AS n_keypoints,
+        avg(repeatability) AS repeatability, avg(matching_score) AS matching_score,
+        avg(mma) AS mma
+    FROM features GROUP BY method
+)
+SELECT method, pairs, n_keypoints, repeatability, matching_score, mma, ap.map
+FROM per_pair LEFT JOIN ap USING (method);
 """
 
 
@@ -178,14 +208,6 @@ def _load_csv(con: duckdb.DuckDBPyConnection, table: str, path: Path, method: st
         con.execute("DROP TABLE IF EXISTS staged")
 
 
-def _default_threshold() -> float:
-    import inspect
-
-    from xspec.methods.learned import Learned
-
-    return float(inspect.signature(Learned).parameters["threshold"].default)
-
-
 def _not_run(summary: Path | None) -> str | None:
     if summary is None:
         return None
@@ -210,7 +232,7 @@ def _insert_methods(
         spec = specs[name]
         threshold = None
         if spec.kind == "learned":
-            threshold = float(spec.options.get("threshold") or _default_threshold())
+            threshold = float(spec.options.get("threshold") or DEFAULT_THRESHOLD)
         con.execute(
             "INSERT INTO methods VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
             [

@@ -24,6 +24,8 @@ from xspec.model.fold import fold_batchnorm
 from xspec.model.io import load_model
 from xspec.model.network import CELL, logits_to_heatmap, sample_descriptors, to_channels_last
 
+DEFAULT_THRESHOLD = 1.5e-2  # MultiPoint's heatmap detection threshold
+
 
 class Learned:
     """A MultiPoint checkpoint as a feature method.
@@ -47,7 +49,7 @@ class Learned:
     def __init__(
         self,
         checkpoint: str | Path,
-        threshold: float = 1.5e-2,
+        threshold: float = DEFAULT_THRESHOLD,
         nms_radius: int = 4,
         max_keypoints: int | None = None,
         border: int = 0,

@@ -118,17 +118,12 @@ def alignment_overlays(
     return save(fig, path, dpi=80)
 
 
-def _build_method(spec: dict[str, Any], evaluate: dict[str, Any]) -> Any:
-    """The feature method as stages/evaluate.py builds it, from a ``methods`` row and the
-    run's ``evaluate`` params."""
-    from xspec.methods import get_method
+def _build_method(name: str, evaluate: dict[str, Any]) -> Any:
+    """The feature method as the evaluate stage builds it, from the run's ``evaluate`` params."""
+    from xspec.params import EvaluateParams
+    from xspec.register import resolve_method
 
-    options = json.loads(spec["options"]) if spec["options"] else {}
-    if spec["kind"] == "learned":
-        options.update(checkpoint=spec["source"], name=spec["method"])
-        if "fast_inference" in evaluate:
-            options.update(fast=evaluate["fast_inference"])
-    return get_method(spec["kind"], **options)
+    return resolve_method(name, EvaluateParams.model_validate(evaluate)).build()
 
 
 def _pick_pair(con: duckdb.DuckDBPyConnection, method: str) -> str | None:
@@ -144,19 +139,15 @@ def _pick_pair(con: duckdb.DuckDBPyConnection, method: str) -> str | None:
 
 
 def _draw_matches(ax: plt.Axes, pair: ProtocolImages, fs: Any, ft: Any, result: Any) -> None:
-    width = pair.source.shape[1]
-    ax.imshow(np.concatenate([pair.source, pair.target], axis=1), cmap="gray", vmin=0, vmax=1)
-    if len(result.matches):
-        src = fs.keypoints[result.matches[:, 0]]
-        dst = ft.keypoints[result.matches[:, 1]] + np.array([width, 0.0])
-        for mask, colour, alpha, lw in (
-            (~result.inliers, "red", 0.25, 0.4),
-            (result.inliers, "lime", 0.9, 0.8),
-        ):
-            if mask.any():
-                xs = np.stack([src[mask, 0], dst[mask, 0]])
-                ys = np.stack([src[mask, 1], dst[mask, 1]])
-                ax.plot(xs, ys, color=colour, alpha=alpha, linewidth=lw)
+    """The source | target canvas of :func:`draw_matches` (inliers green, others red)."""
+    from xspec.register import Registration
+    from xspec.report.registration_figures import draw_matches
+
+    shown = Registration(
+        result.homography, result.reason, fs.keypoints[result.matches[:, 0]],
+        ft.keypoints[result.matches[:, 1]], result.inliers,
+    )  # fmt: skip
+    ax.imshow(draw_matches(pair.source, pair.target, shown)[..., ::-1])
     ax.set_axis_off()
 
 
@@ -201,7 +192,7 @@ def matches_figure(
             ax.text(0.5, 0.5, f"{name}: not run", ha="center", va="center")
             ax.set_axis_off()
             continue
-        method = _build_method(spec, params["evaluate"])
+        method = _build_method(name, params["evaluate"])
         fs, ft = method(pair.source), method(pair.target)
         result = classical_register(
             fs.keypoints, fs.descriptors, ft.keypoints, ft.descriptors, fs.binary,
