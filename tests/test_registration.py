@@ -158,6 +158,21 @@ class TestSoftMatch:
         assert m.scores.item() == pytest.approx(0.25)
         assert m.match_scores.item() == pytest.approx(1.0, abs=1e-5)
 
+    def test_blocked_inference_equals_the_autograd_path(self) -> None:
+        # N = 1100 spans three blocks of source rows; without autograd soft_match takes them
+        # block by block, with autograd in one product: the numbers must not differ.
+        g = torch.Generator().manual_seed(2)
+        size, n, m = (64, 80), 1100, 700
+        src = _keypoints(torch.rand(2, n, 2, generator=g) * 60, torch.randn(2, n, 16, generator=g))
+        tgt = _keypoints(torch.rand(2, m, 2, generator=g) * 60, torch.randn(2, m, 16, generator=g))
+        heat, dmap = torch.rand(2, *size, generator=g), torch.randn(2, 16, 8, 10, generator=g)
+        with torch.no_grad():
+            blocked = soft_match(src, tgt, heat, dmap, size)
+        tgt.points.requires_grad_()
+        whole = soft_match(src, tgt, heat, dmap, size)
+        assert torch.equal(blocked.points, whole.points.detach())
+        assert torch.equal(blocked.match_scores, whole.match_scores.detach())
+
     def test_gradcheck(self) -> None:
         torch.manual_seed(1)
         size = (16, 16)
