@@ -9,6 +9,7 @@ the evaluation and is never dropped.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import json
 import math
@@ -20,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from threadpoolctl import ThreadpoolController
 from tqdm import tqdm
 
 from xspec.data.hdf5 import iter_pairs
@@ -187,6 +189,29 @@ def evaluate_method(
     total: int | None = None,
 ) -> Rows:
     """Run one method and each of its pipelines over the test pairs."""
+    with _openblas_on_one_thread():
+        return _evaluate_pairs(name, method, pipelines, pairs, params, total)
+
+
+def _openblas_on_one_thread() -> contextlib.AbstractContextManager:
+    """Limit numpy's and OpenCV's OpenBLAS to one thread (torch's own pools are untouched).
+
+    OpenBLAS threads busy-wait after a call. On a small machine they hold the cores that torch's
+    OpenMP threads need next: after the mask of :func:`warp_image` in :func:`protocol_pairs` (one
+    matrix product over every pixel), the next 512x640 network call took 133 ms instead of 79 ms
+    on 2 cores. The products split over rows, so the numbers do not change.
+    """
+    return ThreadpoolController().select(internal_api="openblas").limit(limits=1)
+
+
+def _evaluate_pairs(
+    name: str,
+    method: FeatureMethod,
+    pipelines: Sequence[str],
+    pairs: Iterator[ProtocolPair],
+    params: EvaluateParams,
+    total: int | None,
+) -> Rows:
     rows = Rows()
     weighted = weighted_pipeline(params)
     for pair in tqdm(pairs, total=total, desc=f"evaluate {name}", unit="pair"):
