@@ -15,6 +15,14 @@
    task losses forward + backward). Target: the differentiable registration <= 10 % of the step.
 4. Weighted RANSAC against OpenCV's ``findHomography`` RANSAC on the same matches at the same
    threshold, confidence and iteration cap. Target: <= 2x OpenCV.
+5. One test pair of the evaluation, a learned checkpoint at 512x640: the features of both images
+   and the weighted pipeline, now and with each speed-up undone (the network as trained, NMS by
+   ``max_pool2d``, soft matching in one block), and the time this predicts the evaluate stages
+   save. ``benchmarks/study_timing.py`` measures what they did save, from two results databases.
+
+The header measures the machine's fp32 matrix-multiply rate; section 1 divides the network's
+multiply-adds (counted from its layers at 512x640) by it: the time no fp32 implementation of the
+network can beat on this CPU.
 
 Measures and prints; asserts nothing.
 """
@@ -46,6 +54,30 @@ def median_ms(step: Callable[[], object], repeats: int, warmup: int = 1) -> floa
     return 1000 * median_seconds(step, repeats, warmup)
 
 
+def matmul_gflops(size: int = 2048, repeats: int = 5) -> float:
+    """The measured fp32 matrix-multiply rate of this machine, GFLOP/s (all torch threads)."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    return 2 * size**3 / median_seconds(lambda: a @ b, repeats) / 1e9
+
+
+def conv_gflop(model: torch.nn.Module, height: int, width: int) -> float:
+    """GFLOP (2 per multiply-add) of the model's convolutions on one (1, 1, H, W) image."""
+    flops = []
+
+    def count(conv: torch.nn.Module, _inputs: object, output: torch.Tensor) -> None:
+        per_output = conv.in_channels // conv.groups * conv.kernel_size[0] * conv.kernel_size[1]
+        flops.append(2 * per_output * output.numel())
+
+    hooks = [
+        m.register_forward_hook(count) for m in model.modules() if isinstance(m, torch.nn.Conv2d)
+    ]
+    with torch.inference_mode():
+        model(torch.zeros(1, 1, height, width))
+    for hook in hooks:
+        hook.remove()
+    return sum(flops) / 1e9
+
+
 def row(name: str, value: str, reference: str = "", note: str = "") -> None:
     print(f"  {name:<44} {value:>12} {reference:>14}  {note}", flush=True)
 
@@ -72,7 +104,7 @@ def inference_ms(width: float, variant: str, repeats: int) -> float:
     return median_ms(step, repeats)
 
 
-def inference(widths: list[float], repeats: int, bf16: bool) -> None:
+def inference(widths: list[float], repeats: int, bf16: bool, peak_gflops: float) -> None:
     variants = ["fp32 NCHW", "fp32 channels-last", "fp32 folded, channels-last (fast path)"]
     if bf16:
         variants.append("bf16 autocast, folded, channels-last")
@@ -84,6 +116,13 @@ def inference(widths: list[float], repeats: int, bf16: bool) -> None:
             ms = inference_ms(width, variant, repeats)
             reference = reference or ms
             row(variant, f"{ms:.1f}", f"{reference / ms:.2f}x")
+        gflop = conv_gflop(MultiPoint(width).eval(), 512, 640)
+        floor = 1000 * gflop / peak_gflops
+        row(
+            f"floor: {gflop:.2f} GFLOP at the matmul rate",
+            f"{floor:.1f}",
+            f"{reference / floor:.2f}x",
+        )
 
 
 # --- 2. agreement ---------------------------------------------------------------------------------
@@ -229,6 +268,81 @@ def ransac(repeats: int) -> None:
         row(f"{n}, {share:.0%}", f"{ours_ms:.1f}", f"{cv_ms:.1f}", f"{ours_ms / cv_ms:.2f}x")
 
 
+# --- 5. one evaluation pair ----------------------------------------------------------------------
+
+
+def _max_pool_window(values: torch.Tensor, radius: int) -> torch.Tensor:
+    """The window max as it was computed before ``xspec.metrics.window_max``."""
+    kernel = 2 * radius + 1
+    return torch.nn.functional.max_pool2d(values[:, None], kernel, 1, radius)[:, 0]
+
+
+def evaluation_pair(params_path: str, checkpoint: str, pairs: int, repeats: int) -> None:
+    from unittest import mock
+
+    from xspec import metrics
+    from xspec.data.split import read_split
+    from xspec.evaluate import protocol_pairs, weighted_pipeline
+    from xspec.methods.learned import Learned
+    from xspec.params import load_params
+    from xspec.registration import match
+
+    params = load_params(params_path)
+    split = read_split("data/split.json")
+    test = list(itertools.islice(protocol_pairs(split.test, params.evaluate), pairs))
+    size = test[0].source.shape
+    undo_nms = mock.patch.object(metrics, "window_max", _max_pool_window)
+    one_block = mock.patch.object(match, "_ROWS_PER_BLOCK", 1 << 30)
+
+    def features_ms(fast: bool, nms: contextlib.AbstractContextManager) -> float:
+        method = Learned(checkpoint, name="benchmark", fast=fast)
+        with nms:
+            step = lambda: [(method(p.source), method(p.target)) for p in test]  # noqa: E731
+            return median_ms(step, repeats) / len(test)
+
+    feats = [(Learned(checkpoint)(p.source), Learned(checkpoint)(p.target)) for p in test]
+    pipeline = weighted_pipeline(params.evaluate)
+
+    def weighted_ms(blocks: contextlib.AbstractContextManager) -> float:
+        with blocks:
+            step = lambda: [pipeline(fs.dense, ft.dense, size) for fs, ft in feats]  # noqa: E731
+            return median_ms(step, repeats) / len(test)
+
+    print(
+        f"\n5. one evaluation pair at {size[0]}x{size[1]}: {checkpoint}, mean of {len(test)} pairs"
+    )
+    row("part", "ms/pair", "vs reference", "reference: each speed-up undone")
+    ref = features_ms(False, undo_nms)
+    fast_only = features_ms(True, undo_nms)
+    now = features_ms(True, contextlib.nullcontext())
+    row("features, 2 images: network as trained, max_pool2d NMS", f"{ref:.1f}", "1.00x")
+    row("  + fast path (folded, channels-last)", f"{fast_only:.1f}", f"{ref / fast_only:.2f}x")
+    row("  + separable window-max NMS (now)", f"{now:.1f}", f"{ref / now:.2f}x")
+    w_ref, w_now = weighted_ms(one_block), weighted_ms(contextlib.nullcontext())
+    row("weighted pipeline: soft matching in one block", f"{w_ref:.1f}", "1.00x")
+    row("  blocks of 512 source rows (now)", f"{w_now:.1f}", f"{w_ref / w_now:.2f}x")
+
+    n_pairs = len(
+        split.test.keys[: params.evaluate.max_pairs]
+        if params.evaluate.max_pairs
+        else split.test.keys
+    )
+    learned = [m for m in params.evaluate.methods.values() if m.kind == "learned"]
+    weighted_runs = sum("weighted" in m.pipelines for m in learned)
+    saved = {
+        "fast path": len(learned) * n_pairs * (ref - fast_only),
+        "NMS": len(learned) * n_pairs * (fast_only - now),
+        "blocked matching": weighted_runs * n_pairs * (w_ref - w_now),
+    }
+    print(
+        f"  predicted for the evaluate stages ({len(learned)} learned methods x {n_pairs} pairs, "
+        f"{weighted_runs} with the weighted pipeline):"
+    )
+    for name, ms in saved.items():
+        row(f"    saved by {name}", f"{ms / 1000:.1f} s", "")
+    row("    saved in all", f"{sum(saved.values()) / 1000:.1f} s", "")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--params", default="params.yaml")
@@ -236,7 +350,8 @@ def main() -> None:
     parser.add_argument("--agreement-pairs", type=int, default=16, help="0 skips section 2")
     parser.add_argument("--checkpoint", default="models/finetune/transfer.pt")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
-    parser.add_argument("--only", nargs="*", default=["1", "2", "3", "4"], help="sections")
+    parser.add_argument("--eval-pairs", type=int, default=4, help="test pairs of section 5")
+    parser.add_argument("--only", nargs="*", default=["1", "2", "3", "4", "5"], help="sections")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -249,8 +364,10 @@ def main() -> None:
         f"{torch.backends.cpu.get_cpu_capability()}, {torch.get_num_threads()} threads"
     )
     print(f"bf16     {'native' if native_bf16() else 'not native (emulated): bf16 rows skipped'}")
+    peak = matmul_gflops()
+    print(f"matmul   {peak:.1f} GFLOP/s fp32 (2048 x 2048, measured)")
     if "1" in args.only:
-        inference(sorted({1.0, width}, reverse=True), args.repeats, native_bf16())
+        inference(sorted({1.0, width}, reverse=True), args.repeats, native_bf16(), peak)
     if "2" in args.only and args.agreement_pairs:
         agreement(args.params, args.checkpoint, args.agreement_pairs)
     if "3" in args.only:
@@ -259,6 +376,8 @@ def main() -> None:
             finetune_step(args.params, args.repeats if w < 1 else min(args.repeats, 2), w)
     if "4" in args.only:
         ransac(args.repeats)
+    if "5" in args.only:
+        evaluation_pair(args.params, args.checkpoint, args.eval_pairs, args.repeats)
 
 
 if __name__ == "__main__":
