@@ -114,6 +114,31 @@ def inference(width: float, size: tuple[int, int], device: torch.device, repeats
     return ok
 
 
+def training_step(
+    model: nn.Module,
+    loss_fn: FinetuneLoss,
+    batch: dict,
+    device: torch.device,
+    dtype: torch.dtype | None,
+) -> tuple[Callable[[], None], list[float]]:
+    """One Adam step as ``xspec.train.fit`` takes it (autocast, GradScaler for fp16), and the
+    list each call appends its loss to."""
+    optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
+    scaler = torch.amp.GradScaler(device.type, enabled=dtype == torch.float16)
+    losses: list[float] = []
+
+    def step() -> None:
+        with autocast(device, dtype):
+            total = loss_fn(model, batch)["total"]
+        optimizer.zero_grad(set_to_none=True)
+        scaler.scale(total).backward()
+        scaler.step(optimizer)
+        scaler.update()
+        losses.append(float(total.detach()))
+
+    return step, losses
+
+
 def finetune_steps(
     params: Params, width: float, batch: dict, device: torch.device, repeats: int
 ) -> bool:
@@ -131,21 +156,7 @@ def finetune_steps(
     for name, dtype in modes:
         torch.manual_seed(0)
         model = to_channels_last(MultiPoint(width, params.model.descriptor_dim).to(device)).train()
-        optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
-        scaler = torch.amp.GradScaler(device.type, enabled=dtype == torch.float16)
-        losses = []
-
-        def step(
-            model=model, optimizer=optimizer, scaler=scaler, dtype=dtype, losses=losses
-        ) -> None:
-            with autocast(device, dtype):
-                total = loss_fn(model, batch)["total"]
-            optimizer.zero_grad(set_to_none=True)
-            scaler.scale(total).backward()
-            scaler.step(optimizer)
-            scaler.update()
-            losses.append(float(total.detach()))
-
+        step, losses = training_step(model, loss_fn, batch, device, dtype)
         ms = timed_ms(step, device, repeats)
         finite = all(np.isfinite(losses))
         ok &= finite
@@ -171,21 +182,9 @@ def ddp_one_process(
             wrapped, device_ids=[device.index or 0] if device.type == "cuda" else None
         )
         before = [p.detach().clone() for p in wrapped.parameters()]
-        optimizer = torch.optim.Adam(wrapped.parameters(), lr=1e-4)
         dtype = torch.float16 if device.type == "cuda" else None
-        scaler = torch.amp.GradScaler(device.type, enabled=dtype is not None)
         loss_fn = FinetuneLoss(params, "transfer")
-        losses = []
-
-        def step() -> None:
-            with autocast(device, dtype):
-                total = loss_fn(wrapped, batch)["total"]
-            optimizer.zero_grad(set_to_none=True)
-            scaler.scale(total).backward()
-            scaler.step(optimizer)
-            scaler.update()
-            losses.append(float(total.detach()))
-
+        step, losses = training_step(wrapped, loss_fn, batch, device, dtype)
         ms = timed_ms(step, device, steps - 1)
         moved = any(
             not torch.equal(a, b.detach())

@@ -96,8 +96,9 @@ def soft_match(
     if torch.is_grad_enabled() and any(t.requires_grad for t in (scaled, keys, values)):
         points = _pseudo_targets(scaled, keys, values)
     else:
-        # Without autograd, blocks of source rows keep their N x M similarities in cache: the
-        # same numbers, about 25 % faster at 512 x 640 (N = M = 5120).
+        # Without autograd, blocks of source rows: a few MB of similarities at a time instead of
+        # two fresh N x M arrays (105 MB each at 512 x 640, N = M = 5120). The same numbers;
+        # ~34 ms less per pair in the evaluate stages, though in isolation anywhere from 0 to 25 %.
         blocks = scaled.split(_ROWS_PER_BLOCK, dim=1)
         points = torch.cat([_pseudo_targets(block, keys, values) for block in blocks], dim=1)
     scores = sample_map(heatmap_t[:, None], points, image_size)[..., 0]
