@@ -27,37 +27,31 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-import statistics
 import sys
-import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import torch
 import torch.distributed as dist
 from torch import nn
 
-from xspec.data.dataset import make_pair
-from xspec.data.synthetic import FlightConditions, render_pair
-from xspec.finetune import FinetuneLoss
-from xspec.model.fold import fold_batchnorm
-from xspec.model.network import MultiPoint, to_channels_last
-from xspec.params import Params, load_params
-from xspec.pretrain import pair_config
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from network_speed import median_seconds  # noqa: E402
+
+from xspec.data.dataset import make_pair  # noqa: E402
+from xspec.data.synthetic import FlightConditions, render_pair  # noqa: E402
+from xspec.finetune import FinetuneLoss  # noqa: E402
+from xspec.model.fold import fold_batchnorm  # noqa: E402
+from xspec.model.network import MultiPoint, to_channels_last  # noqa: E402
+from xspec.params import Params, load_params  # noqa: E402
+from xspec.pretrain import pair_config  # noqa: E402
 
 
 def timed_ms(step: Callable[[], object], device: torch.device, repeats: int) -> float:
-    """Median wall time of ``step`` in ms after one warm-up, synchronising CUDA around it."""
+    """Median wall time of ``step`` in ms after one warm-up, waiting for CUDA to finish it."""
     sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
-    step()
-    sync()
-    times = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        step()
-        sync()
-        times.append(time.perf_counter() - start)
-    return 1000 * statistics.median(times)
+    return 1000 * median_seconds(lambda: (step(), sync()), repeats)
 
 
 def autocast(device: torch.device, dtype: torch.dtype | None) -> contextlib.AbstractContextManager:

@@ -300,7 +300,8 @@ def evaluation_pair(params_path: str, checkpoint: str, pairs: int, repeats: int)
             step = lambda: [(method(p.source), method(p.target)) for p in test]  # noqa: E731
             return median_ms(step, repeats) / len(test)
 
-    feats = [(Learned(checkpoint)(p.source), Learned(checkpoint)(p.target)) for p in test]
+    method = Learned(checkpoint)
+    feats = [(method(p.source), method(p.target)) for p in test]
     pipeline = weighted_pipeline(params.evaluate)
 
     def weighted_ms(blocks: contextlib.AbstractContextManager) -> float:

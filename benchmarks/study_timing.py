@@ -18,16 +18,17 @@ import argparse
 import duckdb
 
 PER_METHOD = """
-with pairs as (
-    select method, pair, any_value(seconds_features) as features
-    from registration group by method, pair
+with features as (  -- one value per pair: each of the method's pipeline rows repeats it
+    select method, sum(seconds) as features
+    from (select method, pair, any_value(seconds_features) as seconds
+          from registration group by method, pair)
+    group by method
 )
-select p.method, sum(p.features) as features,
-       (select coalesce(sum(r.seconds_registration), 0) from registration r
-        where r.method = p.method and r.pipeline = 'classical') as classical,
-       (select coalesce(sum(r.seconds_registration), 0) from registration r
-        where r.method = p.method and r.pipeline = 'weighted') as weighted
-from pairs p group by p.method order by p.method
+select method, any_value(f.features),
+       coalesce(sum(seconds_registration) filter (where pipeline = 'classical'), 0),
+       coalesce(sum(seconds_registration) filter (where pipeline = 'weighted'), 0)
+from registration join features f using (method)
+group by method order by method
 """
 
 

@@ -83,28 +83,30 @@ def test_a_failing_pair_is_a_failure_row(setup) -> None:
     assert summarise(rows, params)["classical"]["success@25"] == 0.0
 
 
-def _openblas_threads() -> list[int]:
+def test_openblas_runs_on_one_thread_during_the_evaluation_only(setup) -> None:
     from threadpoolctl import ThreadpoolController
 
-    return [
-        lib.num_threads
-        for lib in ThreadpoolController().select(internal_api="openblas").lib_controllers
-    ]
+    openblas = ThreadpoolController().select(internal_api="openblas")
+    if not openblas.lib_controllers:
+        pytest.skip("numpy and OpenCV use no OpenBLAS here")
 
+    def threads() -> list[int]:
+        return [lib.num_threads for lib in openblas.lib_controllers]
 
-def test_openblas_runs_on_one_thread_during_the_evaluation_only(setup) -> None:
     params, split = setup
     seen: list[list[int]] = []
 
     class Recording(_Broken):
         def __call__(self, image: np.ndarray) -> Features:
-            seen.append(_openblas_threads())
+            seen.append(threads())
             return super().__call__(image)
 
-    before = _openblas_threads()
-    evaluate_method("rec", Recording(), ["classical"], protocol_pairs(split.test, params), params)
-    assert seen and all(threads == [1] * len(before) for threads in seen)
-    assert _openblas_threads() == before
+    with openblas.limit(limits=2):  # two threads before, whatever this machine's default
+        evaluate_method(
+            "rec", Recording(), ["classical"], protocol_pairs(split.test, params), params
+        )
+        assert threads() == [2] * len(openblas.lib_controllers)
+    assert seen and all(t == [1] * len(openblas.lib_controllers) for t in seen)
 
 
 def test_summary_of_nothing_is_empty() -> None:

@@ -16,9 +16,9 @@ import yaml
 from xspec.data.split import read_split
 from xspec.model.io import load_model
 from xspec.model.network import MultiPoint
-from xspec.params import load_params, read_yaml
+from xspec.params import Params, load_params, read_yaml
 from xspec.pretrain import PretrainLoss, pretrain, training_pairs
-from xspec.train import EpochSampler, fit
+from xspec.train import EpochSampler, FitResult, MetricFn, fit
 
 from .conftest import ROOT
 
@@ -79,11 +79,7 @@ class TestEpochSampler:
 
 def test_tiny_training_lowers_the_loss(small_study: dict, tmp_path: Path, monkeypatch) -> None:
     monkeypatch.chdir(tmp_path)
-    raw = read_yaml(small_study["params"])
-    raw["pretrain"]["train"].update(epochs=5, batch_size=2, lr=2e-2)
-    path = tmp_path / "p.yaml"
-    path.write_text(yaml.safe_dump(raw))
-    params = load_params(path)
+    params = load_params(_params_file(small_study, tmp_path, epochs=5, batch_size=2, lr=2e-2))
     split = read_split(small_study["split"])
     batch = next(iter(torch.utils.data.DataLoader(
         training_pairs(split.train, params.augment, 99), batch_size=4
@@ -190,18 +186,17 @@ def test_ddp_stage_runs_two_processes(study_copy: dict, tmp_path: Path) -> None:
     assert all(torch.isfinite(w).all() for w in _weights(tmp_path / "model.pt").values())
 
 
-def test_early_stopping_after_patience(small_study: dict, tmp_path: Path, monkeypatch) -> None:
-    """A monitored metric that never improves stops the run `patience` epochs after its best."""
-    monkeypatch.chdir(tmp_path)
-    raw = read_yaml(small_study["params"])
-    raw["pretrain"]["train"].update(epochs=10, patience=2)
-    path = tmp_path / "p.yaml"
-    path.write_text(yaml.safe_dump(raw))
-    params = load_params(path)
+def _fit_monitored(
+    model: MultiPoint,
+    params: Params,
+    small_study: dict,
+    tmp_path: Path,
+    metric_fn: MetricFn,
+    monitor: str,
+) -> FitResult:
+    """Pretraining's fit with an extra validation metric, maximised, best weights to best.pt."""
     split = read_split(small_study["split"])
-    model = MultiPoint(params.model.width, params.model.descriptor_dim)
-    initial = {k: v.clone() for k, v in model.state_dict().items()}
-    result = fit(
+    return fit(
         model,
         PretrainLoss(params, "multipoint"),
         training_pairs(split.train, params.augment, 0),
@@ -209,12 +204,22 @@ def test_early_stopping_after_patience(small_study: dict, tmp_path: Path, monkey
         params.pretrain.train,
         tmp_path / "c.ckpt",
         tmp_path / "live",
-        run_config={"test": "early stop"},
+        run_config={"test": monitor},
         model_config=model.config,
-        metric_fn=lambda m, b: {"flat": 1.0},
-        monitor=("val/flat", "max"),
+        metric_fn=metric_fn,
+        monitor=(monitor, "max"),
         best=tmp_path / "best.pt",
     )
+
+
+def test_early_stopping_after_patience(small_study: dict, tmp_path: Path, monkeypatch) -> None:
+    """A monitored metric that never improves stops the run `patience` epochs after its best."""
+    monkeypatch.chdir(tmp_path)
+    params = load_params(_params_file(small_study, tmp_path, epochs=10, patience=2))
+    model = MultiPoint(params.model.width, params.model.descriptor_dim)
+    initial = {k: v.clone() for k, v in model.state_dict().items()}
+    flat = lambda m, b: {"flat": 1.0}  # noqa: E731
+    result = _fit_monitored(model, params, small_study, tmp_path, flat, "val/flat")
     # best at epoch 0 (the network before training), then 2 epochs without progress
     assert result.stopped_early and result.epochs == 2
     ckpt = torch.load(tmp_path / "c.ckpt", weights_only=False)
@@ -230,12 +235,7 @@ def test_kept_weights_stay_at_a_strictly_better_epoch(
 ) -> None:
     """A monitored value that only gets worse keeps the epoch-0 weights."""
     monkeypatch.chdir(tmp_path)
-    raw = read_yaml(small_study["params"])
-    raw["pretrain"]["train"].update(epochs=2, patience=0)
-    path = tmp_path / "p.yaml"
-    path.write_text(yaml.safe_dump(raw))
-    params = load_params(path)
-    split = read_split(small_study["split"])
+    params = load_params(_params_file(small_study, tmp_path, epochs=2, patience=0))
     model = MultiPoint(params.model.width, params.model.descriptor_dim)
     initial = {k: v.clone() for k, v in model.state_dict().items() if v.is_floating_point()}
 
@@ -243,19 +243,6 @@ def test_kept_weights_stay_at_a_strictly_better_epoch(
         state = m.state_dict()
         return {"closeness": -sum(float((state[k] - v).abs().sum()) for k, v in initial.items())}
 
-    fit(
-        model,
-        PretrainLoss(params, "multipoint"),
-        training_pairs(split.train, params.augment, 0),
-        training_pairs(split.val, params.augment, 1),
-        params.pretrain.train,
-        tmp_path / "c.ckpt",
-        tmp_path / "live",
-        run_config={"test": "kept weights"},
-        model_config=model.config,
-        metric_fn=closeness,
-        monitor=("val/closeness", "max"),
-        best=tmp_path / "best.pt",
-    )
+    _fit_monitored(model, params, small_study, tmp_path, closeness, "val/closeness")
     kept = _weights(tmp_path / "best.pt")
     assert all(torch.equal(kept[k], v) for k, v in initial.items())

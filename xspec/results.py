@@ -21,6 +21,9 @@ Tables (one row per ...):
 - ``method_features`` (a view): one row per method with classical features: ``pairs``,
   ``n_keypoints, repeatability, matching_score, mma`` (per-pair means over defined values) and
   ``map`` (pooled over all the method's matches), the numbers of Tables II and III.
+- ``method_success`` (a view): one row per method, pipeline of the method and success threshold
+  ``eps`` of the run: ``pairs, successes, success`` (a failure counts as one), the numbers of
+  Tables I and IV.
 - ``runs``: the one run the rows come from. ``run`` (VARCHAR, a hash of rev and params),
   ``created`` (TIMESTAMP, UTC), ``git_rev`` (VARCHAR), ``params`` (JSON, the whole params.yaml).
 
@@ -110,6 +113,28 @@ per_pair AS (
 )
 SELECT method, pairs, n_keypoints, repeatability, matching_score, mma, ap.map
 FROM per_pair LEFT JOIN ap USING (method);
+-- Per method, pipeline of the method and eps of the run's evaluate.thresholds.success_px:
+-- success = share of the method's test pairs with ACE < eps px, a failed estimate counting as a
+-- failure (never dropped); a method that was not run has pairs = 0 and NULL success.
+CREATE VIEW method_success AS
+WITH eps AS (
+    SELECT unnest(CAST(params -> '$.evaluate.thresholds.success_px' AS DOUBLE[])) AS eps
+    FROM (SELECT params FROM runs ORDER BY created DESC LIMIT 1)
+),
+targets AS (
+    SELECT method, position, kind, unnest(pipelines) AS pipeline, not_run FROM methods
+)
+SELECT
+    t.pipeline, t.method, t.kind, t.position, e.eps,
+    count(r.pair) AS pairs,
+    count_if(NOT r.failed AND r.ace < e.eps) AS successes,
+    CASE WHEN count(r.pair) > 0
+        THEN count_if(NOT r.failed AND r.ace < e.eps) / count(r.pair) END AS success,
+    t.not_run
+FROM targets t
+CROSS JOIN eps e
+LEFT JOIN registration r ON r.method = t.method AND r.pipeline = t.pipeline
+GROUP BY t.pipeline, t.method, t.kind, t.position, e.eps, t.not_run;
 """
 
 
