@@ -46,10 +46,10 @@ stages:
         --live dvclive/pretrain/${key}
       deps:
         - stages/pretrain.py
-        - xspec/pretrain.py
-        - xspec/train.py
-        - xspec/losses.py
-        - xspec/metrics.py
+        - xspec/training/pretrain.py
+        - xspec/training/loop.py
+        - xspec/training/losses.py
+        - xspec/evaluation/metrics.py
         - xspec/model/network.py
         - xspec/model/io.py
         - xspec/data/dataset.py
@@ -90,11 +90,11 @@ stages:
         --live dvclive/finetune/${key} --metrics metrics/finetune/${key}.json
       deps:
         - stages/finetune.py
-        - xspec/finetune.py
-        - xspec/pretrain.py
-        - xspec/train.py
-        - xspec/losses.py
-        - xspec/metrics.py
+        - xspec/training/finetune.py
+        - xspec/training/pretrain.py
+        - xspec/training/loop.py
+        - xspec/training/losses.py
+        - xspec/evaluation/metrics.py
         - xspec/registration
         - xspec/model/network.py
         - xspec/model/io.py
@@ -137,11 +137,11 @@ stages:
         --out results/evaluate/${key} --summary metrics/evaluate/${key}.json
       deps:
         - stages/evaluate.py
-        - xspec/evaluate.py
+        - xspec/evaluation/evaluate.py
         - xspec/methods
         - xspec/registration
-        - xspec/feature_metrics.py
-        - xspec/metrics.py
+        - xspec/evaluation/feature_metrics.py
+        - xspec/evaluation/metrics.py
         - xspec/model/network.py
         - xspec/model/fold.py
         - xspec/model/io.py
@@ -179,7 +179,7 @@ stages:
       --figures reports/figures --metrics metrics/report.json
     deps:
       - stages/report.py
-      - xspec/results.py
+      - xspec/evaluation/results.py
       - xspec/report/tables.py
       - xspec/report/formats.py
       - xspec/report/bootstrap.py
@@ -187,12 +187,12 @@ stages:
       - xspec/report/overlays.py
       - xspec/report/registration_figures.py
       - xspec/register.py
-      - xspec/evaluate.py
+      - xspec/evaluation/evaluate.py
       - xspec/methods
       - xspec/registration
       - xspec/data/split.py
-      - xspec/feature_metrics.py
-      - xspec/metrics.py
+      - xspec/evaluation/feature_metrics.py
+      - xspec/evaluation/metrics.py
       - xspec/model/network.py
       - xspec/model/fold.py
       - xspec/model/io.py

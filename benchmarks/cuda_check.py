@@ -13,7 +13,7 @@ paper's network):
    one's largest logit difference from the reference.
 2. A fine-tuning step (transfer loss, the differentiable pipeline) at the params' crop, batch 8:
    fp32, fp16 autocast with a GradScaler, bf16 autocast; each must give a finite loss.
-3. DDP with one process (nccl on CUDA, gloo on CPU), wrapped as ``xspec.train.fit`` wraps it
+3. DDP with one process (nccl on CUDA, gloo on CPU), wrapped as ``xspec.training.loop.fit`` wraps it
    (SyncBatchNorm, DistributedDataParallel): a few fp16 steps must change the weights and keep
    the loss finite.
 
@@ -41,11 +41,11 @@ from network_speed import median_seconds  # noqa: E402
 
 from xspec.data.dataset import make_pair  # noqa: E402
 from xspec.data.synthetic import FlightConditions, render_pair  # noqa: E402
-from xspec.finetune import FinetuneLoss  # noqa: E402
 from xspec.model.fold import fold_batchnorm  # noqa: E402
 from xspec.model.network import MultiPoint, to_channels_last  # noqa: E402
 from xspec.params import Params, load_params  # noqa: E402
-from xspec.pretrain import pair_config  # noqa: E402
+from xspec.training.finetune import FinetuneLoss  # noqa: E402
+from xspec.training.pretrain import pair_config  # noqa: E402
 
 
 def timed_ms(step: Callable[[], object], device: torch.device, repeats: int) -> float:
@@ -115,8 +115,8 @@ def training_step(
     device: torch.device,
     dtype: torch.dtype | None,
 ) -> tuple[Callable[[], None], list[float]]:
-    """One Adam step as ``xspec.train.fit`` takes it (autocast, GradScaler for fp16), and the
-    list each call appends its loss to."""
+    """One Adam step as ``xspec.training.loop.fit`` takes it (autocast, GradScaler for
+    fp16), and the list each call appends its loss to."""
     optimizer = torch.optim.Adam(model.parameters(), lr=1e-4)
     scaler = torch.amp.GradScaler(device.type, enabled=dtype == torch.float16)
     losses: list[float] = []
@@ -170,7 +170,7 @@ def ddp_one_process(
         torch.manual_seed(0)
         model = to_channels_last(MultiPoint(width, params.model.descriptor_dim).to(device)).train()
         wrapped: nn.Module = model
-        if device.type == "cuda":  # as xspec.train.fit does
+        if device.type == "cuda":  # as xspec.training.loop.fit does
             wrapped = nn.SyncBatchNorm.convert_sync_batchnorm(model)
         wrapped = nn.parallel.DistributedDataParallel(
             wrapped, device_ids=[device.index or 0] if device.type == "cuda" else None

@@ -130,7 +130,7 @@ def inference(widths: list[float], repeats: int, bf16: bool, peak_gflops: float)
 
 def agreement(params_path: str, checkpoint: str, pairs: int) -> None:
     from xspec.data.split import read_split
-    from xspec.evaluate import evaluate_method, protocol_pairs, summarise
+    from xspec.evaluation.evaluate import evaluate_method, protocol_pairs, summarise
     from xspec.methods.learned import Learned
     from xspec.params import load_params
 
@@ -167,14 +167,14 @@ def agreement(params_path: str, checkpoint: str, pairs: int) -> None:
 
 def finetune_step(params_path: str, repeats: int, width: float) -> None:
     from xspec.data.split import read_split
-    from xspec.finetune import FinetuneLoss, _halves
-    from xspec.losses import transfer_loss
     from xspec.model.network import logits_to_heatmap
     from xspec.params import load_params
-    from xspec.pretrain import DirectLosses, forward_pair, training_pairs
     from xspec.registration.estimate import inlier_score, transform_points, weighted_dlt
     from xspec.registration.extract import extract_keypoints
     from xspec.registration.match import soft_match
+    from xspec.training.finetune import FinetuneLoss, _halves
+    from xspec.training.losses import transfer_loss
+    from xspec.training.pretrain import DirectLosses, forward_pair, training_pairs
 
     params = load_params(params_path)
     split = read_split("data/split.json")
@@ -272,7 +272,7 @@ def ransac(repeats: int) -> None:
 
 
 def _max_pool_window(values: torch.Tensor, radius: int) -> torch.Tensor:
-    """The window max as it was computed before ``xspec.metrics.window_max``."""
+    """The window max as it was computed before ``xspec.evaluation.metrics.window_max``."""
     kernel = 2 * radius + 1
     return torch.nn.functional.max_pool2d(values[:, None], kernel, 1, radius)[:, 0]
 
@@ -282,7 +282,7 @@ def evaluation_pair(params_path: str, checkpoint: str, pairs: int, repeats: int)
 
     from xspec import metrics
     from xspec.data.split import read_split
-    from xspec.evaluate import protocol_pairs, weighted_pipeline
+    from xspec.evaluation.evaluate import protocol_pairs, weighted_pipeline
     from xspec.methods.learned import Learned
     from xspec.params import load_params
     from xspec.registration import match

@@ -17,9 +17,9 @@ import numpy as np
 import torch
 
 from xspec.data.split import read_split
-from xspec.metrics import label_recall
+from xspec.evaluation.metrics import label_recall
 from xspec.params import load_params
-from xspec.pretrain import training_pairs
+from xspec.training.pretrain import training_pairs
 
 
 def main() -> None:

@@ -27,9 +27,9 @@ import torch
 
 from xspec.cli import main as xspec
 from xspec.data.split import read_split
-from xspec.evaluate import protocol_pairs
+from xspec.evaluation.evaluate import protocol_pairs
+from xspec.evaluation.metrics import mean_corner_error
 from xspec.methods.base import to_uint8
-from xspec.metrics import mean_corner_error
 from xspec.params import load_params
 
 RUNS = (  # (folder, --method, --pipeline)

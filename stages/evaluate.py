@@ -28,7 +28,13 @@ def main(argv: list[str] | None = None) -> int:
     spec = pick(params.evaluate.methods, args.method, "evaluate.methods", args.params)
 
     from xspec.data.split import read_split
-    from xspec.evaluate import Rows, evaluate_method, protocol_pairs, summarise, write_rows
+    from xspec.evaluation.evaluate import (
+        Rows,
+        evaluate_method,
+        protocol_pairs,
+        summarise,
+        write_rows,
+    )
     from xspec.methods import MethodNotRun, get_method
 
     split = read_split(args.split)

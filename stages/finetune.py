@@ -32,14 +32,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     params = load_params(args.params)
     pick(params.finetune.variants, args.variant, "finetune.variants", args.params)
-    from xspec.train import relaunch_with_torchrun
+    from xspec.training.loop import relaunch_with_torchrun
 
     if relaunch_with_torchrun(params.finetune.train.processes, __file__, argv):
         return 0
 
     from xspec.data.split import read_split
-    from xspec.finetune import finetune
     from xspec.model.io import load_model
+    from xspec.training.finetune import finetune
 
     init = Path(args.init)
     load_model(init)  # a missing or broken checkpoint fails here, naming the file

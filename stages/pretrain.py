@@ -27,14 +27,14 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     params = load_params(args.params)
     pick(params.pretrain.variants, args.variant, "pretrain.variants", args.params)
-    from xspec.train import relaunch_with_torchrun
+    from xspec.training.loop import relaunch_with_torchrun
 
     if relaunch_with_torchrun(params.pretrain.train.processes, __file__, argv):
         return 0
 
     from xspec.data.split import read_split
     from xspec.model.io import save_weights
-    from xspec.pretrain import pretrain
+    from xspec.training.pretrain import pretrain
 
     split = read_split(args.split)
     model, result = pretrain(params, args.variant, split, Path(args.checkpoint), Path(args.live))

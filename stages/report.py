@@ -45,10 +45,10 @@ def main(argv: list[str] | None = None) -> int:
     params = load_params(args.params)
 
     from xspec.data.split import read_split
+    from xspec.evaluation.results import build_database, open_database
     from xspec.report.figures import ace_boxplot, success_curves
     from xspec.report.overlays import alignment_overlays, matches_figure
     from xspec.report.tables import load_paper, write_report
-    from xspec.results import build_database, open_database
 
     split = read_split(args.split)
     load_paper(args.paper)  # a bad paper file fails before any work

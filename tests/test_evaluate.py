@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from xspec.data.split import read_split
-from xspec.evaluate import Rows, evaluate_method, protocol_pairs, summarise, write_rows
+from xspec.evaluation.evaluate import Rows, evaluate_method, protocol_pairs, summarise, write_rows
 from xspec.methods import Features, get_method
 from xspec.params import load_params
 

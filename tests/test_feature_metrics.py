@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from xspec.feature_metrics import (
+from xspec.evaluation.feature_metrics import (
     average_precision,
     correct_matches,
     matching_score,
@@ -16,7 +16,7 @@ from xspec.feature_metrics import (
     shared_view,
     success_rates,
 )
-from xspec.metrics import mean_corner_error
+from xspec.evaluation.metrics import mean_corner_error
 
 SIZE = (100, 120)  # (H, W)
 

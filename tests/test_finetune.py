@@ -9,10 +9,10 @@ import pytest
 import torch
 
 from xspec.data.split import read_split
-from xspec.finetune import FinetuneLoss, ValidationRegistration
 from xspec.model.network import MultiPoint
 from xspec.params import load_params
-from xspec.pretrain import training_pairs
+from xspec.training.finetune import FinetuneLoss, ValidationRegistration
+from xspec.training.pretrain import training_pairs
 
 
 @pytest.fixture(scope="module")

@@ -84,9 +84,7 @@ class TestLearnedFastPath:
         order_f = np.lexsort(fast.keypoints.T)
         np.testing.assert_array_equal(fast.keypoints[order_f], plain.keypoints[order_p])
         np.testing.assert_allclose(fast.scores[order_f], plain.scores[order_p], rtol=1e-4)
-        np.testing.assert_allclose(
-            fast.descriptors[order_f], plain.descriptors[order_p], atol=1e-5
-        )
+        np.testing.assert_allclose(fast.descriptors[order_f], plain.descriptors[order_p], atol=1e-5)
         for key in ("logits", "descriptors"):
             assert fast.dense[key].is_contiguous()
             torch.testing.assert_close(fast.dense[key], plain.dense[key], rtol=1e-4, atol=1e-5)

@@ -6,7 +6,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from xspec.losses import (
+from xspec.training.losses import (
     DUSTBIN,
     descriptor_correspondence,
     descriptor_loss,

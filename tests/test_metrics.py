@@ -4,7 +4,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from xspec.metrics import nms_peaks, window_max
+from xspec.evaluation.metrics import nms_peaks, window_max
 
 
 @pytest.mark.parametrize(("shape", "radius"), [((1, 64, 80), 4), ((3, 17, 9), 2), ((2, 6, 7), 0)])

@@ -12,7 +12,7 @@ import torch
 
 from xspec.cli import main
 from xspec.errors import UserError
-from xspec.metrics import mean_corner_error
+from xspec.evaluation.metrics import mean_corner_error
 from xspec.register import crop_to_cells, implausibility, read_image
 
 from .conftest import ROOT
@@ -145,7 +145,7 @@ def test_checkpoint_gives_the_evaluated_homography(
 ) -> None:
     """On a protocol pair written as float32 TIFF, `xspec register` reproduces evaluate's h_est."""
     from xspec.data.split import read_split
-    from xspec.evaluate import evaluate_method, protocol_pairs
+    from xspec.evaluation.evaluate import evaluate_method, protocol_pairs
     from xspec.methods import get_method
     from xspec.params import load_params
 

@@ -14,6 +14,7 @@ import torch
 
 from xspec.cli import main
 from xspec.data.hdf5 import PairWriter
+from xspec.evaluation.results import ResultsError, open_database
 from xspec.model.io import save_weights
 from xspec.model.network import MultiPoint
 from xspec.report.bootstrap import bootstrap_ci
@@ -27,7 +28,6 @@ from xspec.report.tables import (
     success_intervals,
     write_report,
 )
-from xspec.results import ResultsError, open_database
 
 from .conftest import ROOT
 from .test_results import PAIRS, SUCCESS, Study, make_study, records

@@ -11,17 +11,15 @@ import duckdb
 import numpy as np
 import pytest
 
-from xspec.evaluate import (
+from xspec.evaluation.evaluate import (
     FEATURE_COLUMNS,
     MATCH_COLUMNS,
     REGISTRATION_COLUMNS,
     Rows,
     write_rows,
 )
-from xspec.feature_metrics import mean_average_precision
-from xspec.params import Params, validate_params
-from xspec.report.tables import run_sql_file
-from xspec.results import (
+from xspec.evaluation.feature_metrics import mean_average_precision
+from xspec.evaluation.results import (
     FEATURES_CSV,
     MATCHES_CSV,
     REGISTRATION_CSV,
@@ -31,6 +29,8 @@ from xspec.results import (
     open_database,
     query,
 )
+from xspec.params import Params, validate_params
+from xspec.report.tables import run_sql_file
 
 from .conftest import ROOT, tiny_params
 

@@ -3,7 +3,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from xspec.losses import (
+from xspec.registration import transform_points, weighted_dlt
+from xspec.training.losses import (
     corner_loss,
     frobenius_loss,
     normalize_homography,
@@ -12,7 +13,6 @@ from xspec.losses import (
     transfer_loss,
     welsch,
 )
-from xspec.registration import transform_points, weighted_dlt
 
 DOUBLE = torch.float64
 SIZE = (240, 320)

@@ -17,8 +17,8 @@ from xspec.data.split import read_split
 from xspec.model.io import load_model
 from xspec.model.network import MultiPoint
 from xspec.params import Params, load_params, read_yaml
-from xspec.pretrain import PretrainLoss, pretrain, training_pairs
-from xspec.train import EpochSampler, FitResult, MetricFn, fit
+from xspec.training.loop import EpochSampler, FitResult, MetricFn, fit
+from xspec.training.pretrain import PretrainLoss, pretrain, training_pairs
 
 from .conftest import ROOT
 

@@ -56,8 +56,8 @@ def _query(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from xspec.errors import UserError
+    from xspec.evaluation.results import open_database, query
     from xspec.report.formats import render
-    from xspec.results import open_database, query
 
     if args.file is not None:
         if args.sql is not None:

@@ -2,8 +2,8 @@
 
 The library side of ``xspec register``: read two image files of any size, run a feature method and
 one of the evaluation's registration pipelines on them (the same code and settings as
-``xspec.evaluate``: source = thermal, target = visible), and write the homography, an overlay and a
-match figure.
+``xspec.evaluation.evaluate``: source = thermal, target = visible), and write the homography,
+an overlay and a match figure.
 
 Conventions:
 
@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from xspec.errors import UserError
-from xspec.evaluate import weighted_pipeline
+from xspec.evaluation.evaluate import weighted_pipeline
 from xspec.methods import METHODS, FeatureMethod, Learned, get_method
 from xspec.model.network import CELL
 from xspec.params import EvaluateParams

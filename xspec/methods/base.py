@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 from xspec.errors import UserError
-from xspec.metrics import nms_peaks
+from xspec.evaluation.metrics import nms_peaks
 
 
 class MethodNotRun(UserError):

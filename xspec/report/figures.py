@@ -15,7 +15,7 @@ import duckdb  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from xspec.results import query  # noqa: E402
+from xspec.evaluation.results import query  # noqa: E402
 
 # The cross-spectral learned methods: learned, evaluated on more than one pipeline.
 ACE_SQL = """

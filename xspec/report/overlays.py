@@ -3,7 +3,8 @@ two methods on one thermal-visible test pair.
 
 Both reproduce the test protocol from the rows: the pair's images from the test HDF5, the
 stored ground-truth homography ``h_gt`` (source -> target) applied to the image that is not the
-source spectrum (:func:`xspec.evaluate.protocol_pairs`), and the stored estimate ``h_est``.
+source spectrum (:func:`xspec.evaluation.evaluate.protocol_pairs`), and the stored estimate
+``h_est``.
 """
 
 from __future__ import annotations
@@ -24,8 +25,8 @@ from tqdm import tqdm  # noqa: E402
 
 from xspec.data.hdf5 import read_pair  # noqa: E402
 from xspec.data.homography import warp_image  # noqa: E402
+from xspec.evaluation.results import query  # noqa: E402
 from xspec.report.figures import save  # noqa: E402
-from xspec.results import query  # noqa: E402
 
 ACE_TARGETS = (5.0, 20.0, 100.0)
 _H = ", ".join([f"h_gt_{i}" for i in range(9)] + [f"h_est_{i}" for i in range(9)])
@@ -166,8 +167,8 @@ def matches_figure(
     ``evaluate.classical`` (``runs.params``). ``pair_key`` defaults to the pair on which the
     last method has its smallest classical ACE.
     """
-    from xspec.feature_metrics import correct_matches
-    from xspec.metrics import mean_corner_error
+    from xspec.evaluation.feature_metrics import correct_matches
+    from xspec.evaluation.metrics import mean_corner_error
     from xspec.registration.classical import classical_register
 
     params = json.loads(query(con, "SELECT params FROM runs").rows[0][0])

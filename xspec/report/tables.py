@@ -21,9 +21,9 @@ import duckdb
 import numpy as np
 import yaml
 
+from xspec.evaluation.results import QueryResult, ResultsError, query
 from xspec.report.bootstrap import LEVEL, RESAMPLES, bootstrap_ci
 from xspec.report.formats import markdown_table
-from xspec.results import QueryResult, ResultsError, query
 
 NOT_RUN = "not run"
 NOT_EVALUATED = "not evaluated"
@@ -337,7 +337,7 @@ def write_report(
     metrics_path: str | Path,
 ) -> dict[str, dict[str, dict]]:
     """Write ``tables.md`` and the headline metrics JSON; returns the metrics."""
-    from xspec.results import open_database
+    from xspec.evaluation.results import open_database
 
     paper = load_paper(paper_path)
     con = open_database(db_path)

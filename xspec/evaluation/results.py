@@ -13,7 +13,7 @@ Tables (one row per ...):
 - ``matches``: mutual-nearest-neighbour match of the classical pipeline. ``method, pair``,
   ``distance`` (DOUBLE, L2 or Hamming bits), ``correct`` (BOOLEAN), ``idx`` (BIGINT, the match's
   row number in its method's file, 0-based: the tie-break of the mAP ranking, as Python's stable
-  sort in :func:`xspec.feature_metrics.mean_average_precision`).
+  sort in :func:`xspec.evaluation.feature_metrics.mean_average_precision`).
 - ``methods``: method of ``evaluate.methods`` that was given. ``method``, ``position`` (its
   place in params), ``kind, source``, ``pipelines`` (VARCHAR[]), ``options`` (JSON),
   ``threshold`` (DOUBLE, the learned detector's heatmap threshold, NULL for a baseline),
@@ -28,7 +28,8 @@ Tables (one row per ...):
   ``created`` (TIMESTAMP, UTC), ``git_rev`` (VARCHAR), ``params`` (JSON, the whole params.yaml).
 
 NaN in a CSV becomes NULL (so ``avg`` is the per-pair mean over defined values, as ``nanmean``);
-a NaN ACE becomes ``+inf`` (a failure, as :func:`xspec.feature_metrics.success_rates` counts it).
+a NaN ACE becomes ``+inf`` (a failure, as
+:func:`xspec.evaluation.feature_metrics.success_rates` counts it).
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ from xspec.params import Params
 
 H_COLUMNS = [f"h_gt_{i}" for i in range(9)] + [f"h_est_{i}" for i in range(9)]
 
-# Column types of the CSV files as xspec.evaluate.write_rows writes them (same order).
+# Column types of the CSV files as xspec.evaluation.evaluate.write_rows writes them (same order).
 REGISTRATION_CSV: dict[str, str] = {
     "method": "VARCHAR", "pipeline": "VARCHAR", "pair": "VARCHAR", "flight": "VARCHAR",
     "ace": "DOUBLE", "n_matches": "INTEGER", "n_inliers": "INTEGER", "failed": "BOOLEAN",
@@ -91,7 +92,8 @@ CREATE TABLE matches (
 -- are defined, as numpy's nanmean) and mAP: all matches of a method pooled into one ranking by
 -- ascending descriptor distance (ties in file order, idx),
 --   AP = sum over ranks k of precision@k * [match k correct] / (number of correct matches),
--- 0 when no match is correct, NULL without matches (xspec.feature_metrics.average_precision).
+-- 0 when no match is correct, NULL without matches
+-- (xspec.evaluation.feature_metrics.average_precision).
 CREATE VIEW method_features AS
 WITH ranked AS (
     SELECT method, correct, sum(correct::INTEGER) OVER w AS hits, row_number() OVER w AS k
@@ -288,8 +290,8 @@ def build_database(
     Args:
         db_path: the DuckDB file to write (parent folders are created).
         result_dirs: method name -> folder with ``registration.csv``, ``features.csv`` and
-            ``matches.csv`` (as :func:`xspec.evaluate.write_rows` writes them). Every name must
-            be in ``params.evaluate.methods``.
+            ``matches.csv`` (as :func:`xspec.evaluation.evaluate.write_rows` writes them).
+            Every name must be in ``params.evaluate.methods``.
         params: the validated params the rows were produced with (stored as JSON in ``runs``).
         git_rev: the revision of the code, stored in ``runs``.
         summaries: method name -> its summary JSON; a summary with ``not_run`` marks the method

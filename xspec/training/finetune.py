@@ -16,14 +16,14 @@ import torch
 from torch import Tensor, nn
 
 from xspec.data.split import Split
-from xspec.losses import corner_loss, frobenius_loss, transfer_loss
-from xspec.metrics import mean_corner_error
+from xspec.evaluation.metrics import mean_corner_error
 from xspec.model.io import load_model
 from xspec.model.network import MultiPoint
 from xspec.params import Params
-from xspec.pretrain import DirectLosses, forward_pair, training_pairs
 from xspec.registration.pipelines import DifferentiablePipeline, WeightedPipeline
-from xspec.train import Batch, FitResult, fit
+from xspec.training.loop import Batch, FitResult, fit
+from xspec.training.losses import corner_loss, frobenius_loss, transfer_loss
+from xspec.training.pretrain import DirectLosses, forward_pair, training_pairs
 
 
 def _halves(out: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor]]:

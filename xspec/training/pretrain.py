@@ -11,11 +11,16 @@ from xspec.data.augment import PhotometricConfig
 from xspec.data.dataset import PairConfig, TrainingPairs
 from xspec.data.homography import HomographyConfig
 from xspec.data.split import Split, Subset
-from xspec.losses import descriptor_loss, detector_loss, keypoint_class_weights, valid_cells
-from xspec.metrics import label_recall
+from xspec.evaluation.metrics import label_recall
 from xspec.model.network import MultiPoint, init_detector_prior, logits_to_heatmap
 from xspec.params import AugmentParams, Params
-from xspec.train import Batch, FitResult, fit
+from xspec.training.loop import Batch, FitResult, fit
+from xspec.training.losses import (
+    descriptor_loss,
+    detector_loss,
+    keypoint_class_weights,
+    valid_cells,
+)
 
 
 def pair_config(augment: AugmentParams) -> PairConfig:

@@ -27,7 +27,7 @@ from tqdm import tqdm
 from xspec.data.hdf5 import iter_pairs
 from xspec.data.homography import HomographyConfig, sample_homography, warp_image
 from xspec.data.split import Subset
-from xspec.feature_metrics import (
+from xspec.evaluation.feature_metrics import (
     correct_matches,
     matching_score,
     mean_average_precision,
@@ -36,8 +36,8 @@ from xspec.feature_metrics import (
     shared_view,
     success_rates,
 )
+from xspec.evaluation.metrics import mean_corner_error
 from xspec.methods import FeatureMethod, Features
-from xspec.metrics import mean_corner_error
 from xspec.params import EvaluateParams
 from xspec.registration.classical import classical_register
 from xspec.registration.pipelines import WeightedPipeline
