@@ -129,25 +129,32 @@ stages:
             cache: false
             x: step
 
-  evaluate:
+  # Each method once over the test protocol: features, matches and estimates, exported to
+  # results/predict/<method>/predictions.h5 (no metric is computed here).
+  predict:
     foreach: ${evaluate.methods}
     do:
       cmd: >-
-        python stages/evaluate.py --params params.yaml --method ${key} --split data/split.json
-        --out results/evaluate/${key} --summary metrics/evaluate/${key}.json
+        python stages/predict.py --params params.yaml --method ${key} --split data/split.json
+        --out results/predict/${key}
       deps:
-        - stages/evaluate.py
-        - xspec/evaluation/evaluate.py
+        - stages/predict.py
+        - xspec/evaluation/__init__.py
+        - xspec/evaluation/protocol.py
+        - xspec/evaluation/predict.py
+        - xspec/evaluation/metrics.py
+        - xspec/evaluation/results.py
         - xspec/methods
         - xspec/registration
-        - xspec/evaluation/feature_metrics.py
-        - xspec/evaluation/metrics.py
+        - xspec/registry.py
         - xspec/model/network.py
         - xspec/model/fold.py
         - xspec/model/io.py
         - xspec/data/homography.py
         - xspec/data/hdf5.py
+        - xspec/data/split.py
         - xspec/params.py
+        - xspec/errors.py
         - data/split.json
         - ${data.test_images}
         - ${item.source}
@@ -159,53 +166,64 @@ stages:
         - evaluate.homography
         - evaluate.classical
         - evaluate.weighted
-        - evaluate.thresholds
         - evaluate.methods.${key}
       outs:
-        - results/evaluate/${key}
-      metrics:
-        - metrics/evaluate/${key}.json:
-            cache: false
+        - results/predict/${key}
 
-  # The results database, the paper's tables (reports/sql/*.sql rendered with the paper's
-  # numbers) and figures. results/evaluate and metrics/evaluate hold every evaluate@ stage's
-  # outputs, so the report reruns after any of them. The reports of the default run are
+  # Per-pair metrics of every method from its predictions; reads evaluate.thresholds, so a
+  # threshold change reruns this stage and the report, never a network.
+  score:
+    cmd: >-
+      python stages/score.py --params params.yaml --predictions results/predict
+      --out results/score
+    deps:
+      - stages/score.py
+      - xspec/evaluation
+      - xspec/methods
+      - xspec/registration
+      - xspec/registry.py
+      - xspec/model/network.py
+      - xspec/data/homography.py
+      - xspec/data/hdf5.py
+      - xspec/data/split.py
+      - xspec/params.py
+      - xspec/errors.py
+      - results/predict
+    params:
+      - evaluate.thresholds
+      - evaluate.methods
+    outs:
+      - results/score
+
+  # The results database (per-pair rows and the views of reports/sql/views.sql), the paper's
+  # tables (reports/sql/*.sql rendered with the paper's numbers) and figures (from the database
+  # and the exported predictions; no network runs here). The reports of the default run are
   # committed (cache: false).
   report:
     cmd: >-
       python stages/report.py --params params.yaml --split data/split.json
-      --results results/evaluate --summaries metrics/evaluate --sql reports/sql
+      --results results/score --predictions results/predict --sql reports/sql
       --paper reports/paper_numbers.yaml --db reports/results.duckdb --tables reports/tables.md
       --figures reports/figures --metrics metrics/report.json
     deps:
       - stages/report.py
-      - xspec/evaluation/results.py
-      - xspec/report/tables.py
-      - xspec/report/formats.py
-      - xspec/report/bootstrap.py
-      - xspec/report/figures.py
-      - xspec/report/overlays.py
-      - xspec/report/registration_figures.py
-      - xspec/register.py
-      - xspec/evaluation/evaluate.py
+      - xspec/report
+      - xspec/evaluation
       - xspec/methods
       - xspec/registration
-      - xspec/data/split.py
-      - xspec/evaluation/feature_metrics.py
-      - xspec/evaluation/metrics.py
+      - xspec/registry.py
       - xspec/model/network.py
-      - xspec/model/fold.py
-      - xspec/model/io.py
       - xspec/data/homography.py
       - xspec/data/hdf5.py
+      - xspec/data/split.py
       - xspec/params.py
+      - xspec/errors.py
       - reports/sql
       - reports/paper_numbers.yaml
-      - results/evaluate
-      - metrics/evaluate
+      - results/score
+      - results/predict
       - data/split.json
       - ${data.test_images}
-      - ${evaluate.methods.transfer.source}
     params:
       - evaluate
     outs:

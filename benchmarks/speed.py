@@ -130,26 +130,31 @@ def inference(widths: list[float], repeats: int, bf16: bool, peak_gflops: float)
 
 def agreement(params_path: str, checkpoint: str, pairs: int) -> None:
     from xspec.data.split import read_split
-    from xspec.evaluation.evaluate import evaluate_method, protocol_pairs, summarise
+    from xspec.evaluation.predict import predict
+    from xspec.evaluation.protocol import protocol_pairs
+    from xspec.evaluation.score import score
     from xspec.methods.learned import Learned
     from xspec.params import load_params
+    from xspec.registration.interface import build_pipelines
 
     params = load_params(params_path)
     split = read_split("data/split.json")
     test = list(itertools.islice(protocol_pairs(split.test, params.evaluate), pairs))
     print(f"\n2. fast path vs reference: {checkpoint}, {len(test)} test pairs")
-    summaries, features = {}, {}
+    success, features = {}, {}
+    pipelines = build_pipelines(["classical", "weighted"], params.evaluate)
     for fast in (False, True):
         method = Learned(checkpoint, name="agreement", fast=fast)
-        rows = evaluate_method(
-            "agreement", method, ["classical", "weighted"], iter(test), params.evaluate, len(test)
-        )
-        summaries[fast] = summarise(rows, params.evaluate)
+        predictions = predict("agreement", method, pipelines, iter(test), len(test))
+        rows = score("agreement", predictions, params.evaluate.thresholds).registration
+        for pipeline in pipelines:
+            ace = np.array([r["ace"] for r in rows if r["pipeline"] == pipeline])
+            success[fast, pipeline] = float((ace < 10).mean())
         features[fast] = [method(p.source) for p in test[:4]]
     row("figure", "fast", "reference", "target: success@10 within 0.01")
-    for pipeline in ("classical", "weighted"):
-        fast, ref = summaries[True][pipeline], summaries[False][pipeline]
-        row(f"success@10, {pipeline}", f"{fast['success@10']:.3f}", f"{ref['success@10']:.3f}")
+    for pipeline in pipelines:
+        fast, ref = success[True, pipeline], success[False, pipeline]
+        row(f"success@10, {pipeline}", f"{fast:.3f}", f"{ref:.3f}")
     same_points = all(
         np.array_equal(np.sort(a.keypoints, axis=0), np.sort(b.keypoints, axis=0))
         for a, b in zip(features[True], features[False], strict=True)
@@ -280,12 +285,13 @@ def _max_pool_window(values: torch.Tensor, radius: int) -> torch.Tensor:
 def evaluation_pair(params_path: str, checkpoint: str, pairs: int, repeats: int) -> None:
     from unittest import mock
 
-    from xspec import metrics
     from xspec.data.split import read_split
-    from xspec.evaluation.evaluate import protocol_pairs, weighted_pipeline
+    from xspec.evaluation import metrics
+    from xspec.evaluation.protocol import protocol_pairs
     from xspec.methods.learned import Learned
     from xspec.params import load_params
     from xspec.registration import match
+    from xspec.registration.weighted import Weighted
 
     params = load_params(params_path)
     split = read_split("data/split.json")
@@ -302,7 +308,7 @@ def evaluation_pair(params_path: str, checkpoint: str, pairs: int, repeats: int)
 
     method = Learned(checkpoint)
     feats = [(method(p.source), method(p.target)) for p in test]
-    pipeline = weighted_pipeline(params.evaluate)
+    pipeline = Weighted(params.evaluate.weighted).core
 
     def weighted_ms(blocks: contextlib.AbstractContextManager) -> float:
         with blocks:

@@ -1,8 +1,9 @@
 """DVC stage `report`: the results database, the paper's tables and the figures.
 
-Builds the DuckDB database from every evaluate@<method> stage's per-pair CSV files, runs the
-SQL files of the tables on it, writes them as markdown with the paper's numbers beside ours,
-draws the figures, and writes the headline success rates as DVC metrics.
+Builds the DuckDB database from the score stage's per-pair CSV files (and the views of
+``reports/sql/views.sql``), runs the SQL files of the tables on it, writes them as markdown with
+the paper's numbers beside ours, draws the figures from the database and the exported
+predictions, and writes the headline success rates (read from the views) as DVC metrics.
 """
 
 from __future__ import annotations
@@ -29,9 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--params", default="params.yaml")
     parser.add_argument("--split", required=True, help="the split manifest (test images)")
-    parser.add_argument("--results", required=True, help="folder of results/evaluate/<method>")
-    parser.add_argument("--summaries", required=True, help="folder of <method>.json summaries")
-    parser.add_argument("--sql", required=True, help="folder of the tables' SQL files")
+    parser.add_argument("--results", required=True, help="folder of results/score/<method>")
+    parser.add_argument("--predictions", required=True, help="folder of results/predict/<m>")
+    parser.add_argument("--sql", required=True, help="folder of the views' and tables' SQL")
     parser.add_argument("--paper", required=True, help="the paper's numbers (YAML)")
     parser.add_argument("--db", required=True, help="the DuckDB file to (re)create")
     parser.add_argument("--tables", required=True, help="the markdown tables to write")
@@ -58,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
         {m: Path(args.results) / m for m in methods},
         params,
         git_rev(),
-        {m: Path(args.summaries) / f"{m}.json" for m in methods},
+        Path(args.sql) / "views.sql",
     )
     print(f"{args.db}: " + ", ".join(f"{n} {table}" for table, n in counts.items()))
     metrics = write_report(args.db, args.sql, args.paper, args.tables, args.metrics)
@@ -72,8 +73,9 @@ def main(argv: list[str] | None = None) -> int:
         success_curves(con, figures / FIGURES[1])
         alignment_overlays(con, split.test.images, source, figures / FIGURES[2])
         matches_figure(
-            con, split.test.images, source, args.match_methods.split(","), figures / FIGURES[3]
-        )
+            con, split.test.images, args.predictions, source, args.match_methods.split(","),
+            figures / FIGURES[3],
+        )  # fmt: skip
     finally:
         con.close()
     print("figures: " + ", ".join(str(figures / f) for f in FIGURES))

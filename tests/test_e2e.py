@@ -115,9 +115,18 @@ def test_repro_is_up_to_date_and_params_rerun_only_dependents(project: Path) -> 
     def weighted_pretrain(p):
         p["pretrain"]["variants"]["multipoint_w"]["detector"] = 0.5
 
+    def correct_px(p):
+        p["evaluate"]["thresholds"]["correct_px"] = 2.0
+
+    def sift_option(p):
+        p["evaluate"]["methods"]["sift"]["options"] = {"nfeatures": 100}
+
     assert _changed_stages(project, split_seed) == {"split"}
     assert _changed_stages(project, transfer_weight) == {"finetune@transfer"}
     assert _changed_stages(project, weighted_pretrain) == {"pretrain@multipoint_w"}
+    # A metric threshold rescores the predictions; no network, no predict stage reruns.
+    assert _changed_stages(project, correct_px) == {"score", "report"}
+    assert _changed_stages(project, sift_option) == {"predict@sift", "score", "report"}
 
 
 def test_repro_finetunes_every_variant(project: Path) -> None:
@@ -150,19 +159,23 @@ def test_real_data_source_generates_nothing(project: Path, write_dataset, tmp_pa
     assert len(split.train.keys) + len(split.val.keys) == 6 and len(split.test.keys) == 2
 
 
-def test_repro_evaluates_every_method(project: Path) -> None:
+def test_repro_predicts_and_scores_every_method(project: Path) -> None:
+    from xspec.evaluation.predict import read_header, read_predictions
+
     evaluate = yaml.safe_load((project / "params.yaml").read_text())["evaluate"]
     n_test = len(read_split(project / "data/split.json").test.keys)
     for name, spec in evaluate["methods"].items():
-        summary = json.loads((project / f"metrics/evaluate/{name}.json").read_text())
+        predictions = project / f"results/predict/{name}/predictions.h5"
+        status = json.loads((project / f"results/score/{name}/method.json").read_text())
+        rows = (project / f"results/score/{name}/registration.csv").read_text().splitlines()
         if spec["kind"] == "superpoint" and not spec.get("options", {}).get("weights"):
-            assert "no weights file" in summary["not_run"] and "classical" not in summary
+            assert "no weights file" in read_header(predictions).not_run
+            assert "no weights file" in status["not_run"] and len(rows) == 1  # the header
             continue
-        rows = (project / f"results/evaluate/{name}/registration.csv").read_text().splitlines()
+        assert status == {"not_run": None}
+        pairs = list(read_predictions(predictions))
+        assert len(pairs) == n_test and set(pairs[0].estimates) == set(spec["pipelines"])
         assert len(rows) == 1 + n_test * len(spec["pipelines"])
-        for pipeline in spec["pipelines"]:
-            assert summary[pipeline]["pairs"] == n_test
-            assert 0.0 <= summary[pipeline]["success@10"] <= 1.0
 
 
 def test_repro_reports_results_in_duckdb(project: Path) -> None:
@@ -204,6 +217,25 @@ def test_repro_reports_results_in_duckdb(project: Path) -> None:
         assert (project / f"reports/figures/{name}.png").stat().st_size > 5_000
 
 
+def test_exp_run_threshold_rescores_without_networks(project: Path) -> None:
+    """`dvc exp run -S evaluate.thresholds.correct_px=2` reruns scoring and the report only, and
+    the stricter threshold counts no more correct matches."""
+    import duckdb
+
+    def correct() -> int:
+        con = duckdb.connect(str(project / "reports/results.duckdb"), read_only=True)
+        try:
+            return con.execute("SELECT count_if(correct) FROM matches").fetchone()[0]
+        finally:
+            con.close()
+
+    before = correct()
+    out = _run(["dvc", "exp", "run", "-S", "evaluate.thresholds.correct_px=2"], project)
+    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    assert ran == {"score", "report"}
+    assert correct() <= before
+
+
 def test_exp_run_set_param_reruns_only_that_variant(project: Path) -> None:
     """`dvc exp run -S` on one variant's loss weight runs that stage and what reads its output
     (its evaluation, the report), nothing else (runs last: it leaves the experiment's params in
@@ -212,6 +244,6 @@ def test_exp_run_set_param_reruns_only_that_variant(project: Path) -> None:
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
     assert "finetune@transfer" in ran
     # Downstream stages rerun only if the kept network changed; no other variant reruns.
-    assert ran <= {"finetune@transfer", "evaluate@transfer", "report"}
+    assert ran <= {"finetune@transfer", "predict@transfer", "score", "report"}
     assert yaml.safe_load((project / "params.yaml").read_text())["finetune"]["variants"][
         "transfer"]["loss"]["transfer"] == 0.5  # fmt: skip

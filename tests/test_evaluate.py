@@ -1,4 +1,4 @@
-"""The test protocol and the per-pair rows of the evaluation."""
+"""The evaluation: protocol, predictions exported once, per-pair scores, and the registries."""
 
 from __future__ import annotations
 
@@ -9,11 +9,19 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from xspec.data.split import read_split
-from xspec.evaluation.evaluate import Rows, evaluate_method, protocol_pairs, summarise, write_rows
+from xspec.errors import UserError
+from xspec.evaluation.predict import predict, read_header, read_predictions, write_predictions
+from xspec.evaluation.protocol import protocol_pairs
+from xspec.evaluation.score import score, score_file
 from xspec.methods import Features, get_method
-from xspec.params import load_params
+from xspec.params import load_params, validate_params
+from xspec.registration.interface import build_pipelines
+
+from . import dummy_method, dummy_pipeline  # noqa: F401 (they register themselves)
+from .conftest import ROOT
 
 
 @pytest.fixture(scope="module")
@@ -40,29 +48,67 @@ def test_source_is_the_unwarped_thermal_image(setup) -> None:
     pair = next(protocol_pairs(split.test, params))
     original = read_pair(split.test.images, pair.key)
     np.testing.assert_array_equal(pair.source, original.thermal)
+    np.testing.assert_array_equal(pair.other, original.optical)
     assert pair.source.shape == pair.target.shape == original.optical.shape
 
 
-def test_rows_and_summary(setup, tmp_path: Path) -> None:
+def _predict(setup, method, pipelines: list[str], tmp_path: Path, name: str = "m") -> Path:
     params, split = setup
-    rows = evaluate_method(
-        "sift", get_method("sift"), ["classical"], protocol_pairs(split.test, params), params
+    built = build_pipelines(pipelines, params)
+    out = tmp_path / name / "predictions.h5"
+    write_predictions(
+        out,
+        name,
+        "kind",
+        pipelines,
+        predict(name, method, built, protocol_pairs(split.test, params)),
     )
-    assert len(rows.registration) == len(split.test.keys) == len(rows.features)
-    row = rows.registration[0]
-    assert row["method"] == "sift" and row["pipeline"] == "classical"
-    assert [row[f"h_gt_{i}"] for i in range(9)] == list(
-        next(protocol_pairs(split.test, params)).homography.reshape(9)
-    )
-    summary = summarise(rows, params)
-    aces = np.array([r["ace"] for r in rows.registration])
-    assert summary["classical"]["success@10"] == pytest.approx(np.mean(aces < 10))
-    assert summary["classical"]["pairs"] == len(aces)
-    write_rows(rows, summary, tmp_path / "rows", tmp_path / "summary.json")
-    with (tmp_path / "rows/registration.csv").open() as f:
+    return out
+
+
+def test_predictions_round_trip_and_score(setup, tmp_path: Path) -> None:
+    params, split = setup
+    path = _predict(setup, get_method("sift"), ["classical"], tmp_path, "sift")
+    header = read_header(path)
+    assert (header.method, header.pipelines, header.not_run) == ("sift", ["classical"], "")
+    stored = list(read_predictions(path))
+    assert [p.key for p in stored] == list(split.test.keys)  # protocol order
+    fresh = list(predict("sift", get_method("sift"), build_pipelines(["classical"], params),
+                         protocol_pairs(split.test, params)))  # fmt: skip
+    for a, b in zip(stored, fresh, strict=True):
+        np.testing.assert_array_equal(a.source.keypoints, b.source.keypoints)
+        ea, eb = a.estimates["classical"], b.estimates["classical"]
+        np.testing.assert_array_equal(ea.matches, eb.matches)
+        np.testing.assert_array_equal(ea.distances, eb.distances)
+        np.testing.assert_array_equal(ea.inliers, eb.inliers)
+        assert (ea.homography is None) == (eb.homography is None)
+        if ea.homography is not None:
+            np.testing.assert_array_equal(ea.homography, eb.homography)
+    # Scores of the stored predictions equal those of the fresh ones.
+    from_file = score_file(path, params.thresholds, tmp_path / "scores")
+    direct = score("sift", fresh, params.thresholds)
+    assert [r["ace"] for r in from_file.registration] == [r["ace"] for r in direct.registration]
+    assert from_file.matches == direct.matches and from_file.features == direct.features
+    assert len(from_file.registration) == len(split.test.keys) == len(from_file.features)
+    row = from_file.registration[0]
+    assert [row[f"h_gt_{i}"] for i in range(9)] == list(stored[0].homography_gt.reshape(9))
+    with (tmp_path / "scores/registration.csv").open() as f:
         read = list(csv.DictReader(f))
-    assert len(read) == len(rows.registration) and float(read[0]["ace"]) == pytest.approx(aces[0])
-    assert json.loads((tmp_path / "summary.json").read_text())["classical"]["pairs"] == len(aces)
+    assert float(read[0]["ace"]) == pytest.approx(row["ace"])
+    assert json.loads((tmp_path / "scores/method.json").read_text()) == {"not_run": None}
+
+
+def test_thresholds_change_scores_not_predictions(setup, tmp_path: Path) -> None:
+    params, _ = setup
+    path = _predict(setup, get_method("sift"), ["classical"], tmp_path)
+    loose = score_file(
+        path, params.thresholds.model_copy(update={"correct_px": 50.0}), tmp_path / "a"
+    )
+    strict = score_file(
+        path, params.thresholds.model_copy(update={"correct_px": 0.01}), tmp_path / "b"
+    )
+    assert sum(m["correct"] for m in loose.matches) > sum(m["correct"] for m in strict.matches)
+    assert [r["ace"] for r in loose.registration] == [r["ace"] for r in strict.registration]
 
 
 class _Broken:
@@ -72,18 +118,63 @@ class _Broken:
         raise RuntimeError("sensor on fire")
 
 
-def test_a_failing_pair_is_a_failure_row(setup) -> None:
-    params, split = setup
-    rows = evaluate_method(
-        "broken", _Broken(), ["classical"], protocol_pairs(split.test, params), params
-    )
+def test_a_failing_pair_is_a_failure_row(setup, tmp_path: Path) -> None:
+    _, split = setup
+    path = _predict(setup, _Broken(), ["classical"], tmp_path)
+    rows = score_file(path, setup[0].thresholds, tmp_path / "scores")
     assert len(rows.registration) == len(split.test.keys)
     assert all(r["failed"] and math.isinf(r["ace"]) for r in rows.registration)
     assert "sensor on fire" in rows.registration[0]["reason"]
-    assert summarise(rows, params)["classical"]["success@25"] == 0.0
+    assert rows.features == [] and rows.matches == []
 
 
-def test_openblas_runs_on_one_thread_during_the_evaluation_only(setup) -> None:
+def test_a_method_not_run_has_no_pairs(tmp_path: Path) -> None:
+    path = tmp_path / "predictions.h5"
+    write_predictions(path, "superpoint", "superpoint", ["classical"], [], not_run="no weights")
+    assert read_header(path).not_run == "no weights"
+    assert list(read_predictions(path)) == []
+
+
+def test_missing_predictions_name_the_file(tmp_path: Path) -> None:
+    with pytest.raises(UserError, match="nope.h5: predictions not found"):
+        read_header(tmp_path / "nope.h5")
+    (tmp_path / "junk.h5").write_text("not hdf5")
+    with pytest.raises(UserError, match="junk.h5: not a predictions file"):
+        read_header(tmp_path / "junk.h5")
+
+
+def test_a_method_and_a_pipeline_added_in_one_file_each(setup, tmp_path: Path) -> None:
+    """tests/dummy_method.py and tests/dummy_pipeline.py register themselves; params accept
+    them and they run through predict and score like the built-in ones."""
+    params, split = setup
+    raw = yaml.safe_load((ROOT / "tests/params.tiny.yaml").read_text())
+    raw["evaluate"]["methods"] = {
+        "grid": {"kind": "grid", "source": "tests/dummy_method.py",
+                 "pipelines": ["identity", "classical"], "options": {"step": 8}},
+    }  # fmt: skip
+    spec = validate_params(raw).evaluate.methods["grid"]
+    method = get_method(spec.kind, **spec.options)
+    path = _predict(setup, method, spec.pipelines, tmp_path, "grid")
+    rows = score_file(path, params.thresholds, tmp_path / "scores")
+    identity = [r for r in rows.registration if r["pipeline"] == "identity"]
+    assert len(identity) == len(split.test.keys)
+    assert all(r["n_inliers"] == r["n_matches"] > 0 for r in identity)
+    ace = [r["ace"] for r in identity]
+    assert all(math.isfinite(a) and a > 0 for a in ace)  # the identity is not the truth
+    assert len(rows.features) == len(split.test.keys)  # the classical pipeline's features
+    raw["evaluate"]["methods"]["grid"]["options"] = {"stride": 8}
+    with pytest.raises(UserError, match="grid.*stride"):
+        validate_params(raw)
+    raw["evaluate"]["methods"]["grid"]["options"] = {}
+    raw["evaluate"]["methods"]["grid"]["pipelines"] = ["weighted"]
+    with pytest.raises(UserError, match="weighted pipeline needs a learned method"):
+        validate_params(raw)
+    raw["evaluate"]["methods"]["grid"]["pipelines"] = ["nope"]
+    with pytest.raises(UserError, match="'nope' is not a pipeline; known: .*classical"):
+        validate_params(raw)
+
+
+def test_openblas_runs_on_one_thread_during_the_predictions_only(setup) -> None:
     from threadpoolctl import ThreadpoolController
 
     openblas = ThreadpoolController().select(internal_api="openblas")
@@ -101,19 +192,8 @@ def test_openblas_runs_on_one_thread_during_the_evaluation_only(setup) -> None:
             seen.append(threads())
             return super().__call__(image)
 
+    pipelines = build_pipelines(["classical"], params)
     with openblas.limit(limits=2):  # two threads before, whatever this machine's default
-        evaluate_method(
-            "rec", Recording(), ["classical"], protocol_pairs(split.test, params), params
-        )
+        list(predict("rec", Recording(), pipelines, protocol_pairs(split.test, params)))
         assert threads() == [2] * len(openblas.lib_controllers)
     assert seen and all(t == [1] * len(openblas.lib_controllers) for t in seen)
-
-
-def test_summary_of_nothing_is_empty() -> None:
-    assert summarise(Rows(), load_params_default().evaluate) == {}
-
-
-def load_params_default():
-    from .conftest import ROOT
-
-    return load_params(ROOT / "params.yaml")

@@ -7,14 +7,11 @@ import pytest
 import torch
 
 from xspec.evaluation.feature_metrics import (
-    average_precision,
     correct_matches,
     matching_score,
-    mean_average_precision,
     mean_matching_accuracy,
     repeatability,
     shared_view,
-    success_rates,
 )
 from xspec.evaluation.metrics import mean_corner_error
 
@@ -136,43 +133,3 @@ class TestMeanMatchingAccuracy:
 
     def test_no_match_is_nan(self):
         assert math.isnan(mean_matching_accuracy(np.zeros(0, bool)))
-
-
-class TestAveragePrecision:
-    def test_perfect_ranking(self):
-        distances = np.array([0.1, 0.2, 0.3, 0.9, 1.0])
-        correct = np.array([True, True, True, False, False])
-        assert average_precision(distances, correct) == 1.0
-
-    def test_mixed_ranking(self):
-        # Ranked by distance: correct, wrong, correct -> (1 + 2/3) / 2.
-        distances = np.array([0.5, 0.1, 0.3])
-        correct = np.array([True, True, False])
-        assert average_precision(distances, correct) == pytest.approx((1 + 2 / 3) / 2)
-
-    def test_none_correct(self):
-        assert average_precision(np.array([0.1, 0.2]), np.array([False, False])) == 0.0
-
-    def test_empty_is_nan(self):
-        assert math.isnan(average_precision(np.zeros(0), np.zeros(0, bool)))
-
-    def test_map_pools_pairs(self):
-        d1, c1 = np.array([0.1, 0.7, 0.4]), np.array([True, False, True])
-        d2, c2 = np.array([0.2, 0.3]), np.array([False, True])
-        pooled = average_precision(np.concatenate([d1, d2]), np.concatenate([c1, c2]))
-        assert mean_average_precision([d1, d2], [c1, c2]) == pytest.approx(pooled)
-        # ranking 0.1 T, 0.2 F, 0.3 T, 0.4 T, 0.7 F
-        assert pooled == pytest.approx((1 + 2 / 3 + 3 / 4) / 3)
-        assert pooled != pytest.approx(
-            0.5 * (average_precision(d1, c1) + average_precision(d2, c2))
-        )
-
-
-class TestSuccessRates:
-    def test_known_answer(self):
-        ace = np.array([1.0, 2.0, 4.0, 9.0, 30.0, np.inf, np.inf, 0.5])
-        rates = success_rates(ace)
-        assert rates == {2.0: 2 / 8, 5.0: 4 / 8, 10.0: 5 / 8, 25.0: 5 / 8}
-
-    def test_custom_thresholds(self):
-        assert success_rates(np.array([np.inf, 3.0]), thresholds=(100,)) == {100.0: 0.5}

@@ -212,14 +212,22 @@ class TestLearned:
 
 class TestRegistry:
     def test_names(self):
-        assert set(METHODS) == {"sift", "orb", "lghd", "superpoint", "learned"}
+        assert {"sift", "orb", "lghd", "superpoint", "learned"} <= set(METHODS.names())
         for name in ("sift", "orb", "lghd"):
             assert get_method(name).name == name
 
     def test_unknown_name_lists_known(self):
-        with pytest.raises(UserError, match="surf.*sift, orb, lghd, superpoint, learned"):
+        with pytest.raises(UserError, match="surf.*learned, lghd, orb, sift, superpoint"):
             get_method("surf")
 
     def test_unknown_option(self):
         with pytest.raises(UserError, match="lghd.*nfeatures"):
             get_method("lghd", nfeatures=10)
+
+    def test_option_of_wrong_type(self):
+        with pytest.raises(UserError, match="learned.*threshold"):
+            get_method("learned", checkpoint="x.pt", threshold="abc")
+
+    def test_non_finite_option(self):
+        with pytest.raises(UserError, match="sift.*sigma"):
+            get_method("sift", sigma=float("nan"))

@@ -143,16 +143,22 @@ def checkpoint(tmp_path_factory) -> Path:
 def test_checkpoint_gives_the_evaluated_homography(
     small_study: dict, checkpoint: Path, pipeline: str, tmp_path: Path, capsys
 ) -> None:
-    """On a protocol pair written as float32 TIFF, `xspec register` reproduces evaluate's h_est."""
+    """On a protocol pair written as float32 TIFF, `xspec register` reproduces the
+    evaluation's h_est."""
     from xspec.data.split import read_split
-    from xspec.evaluation.evaluate import evaluate_method, protocol_pairs
+    from xspec.evaluation.predict import predict
+    from xspec.evaluation.protocol import protocol_pairs
+    from xspec.evaluation.score import score
     from xspec.methods import get_method
     from xspec.params import load_params
+    from xspec.registration.interface import build_pipelines
 
     params = load_params(small_study["params"]).evaluate
     split = read_split(small_study["split"])
     method = get_method("learned", checkpoint=checkpoint, name="tiny")
-    rows = evaluate_method("tiny", method, [pipeline], protocol_pairs(split.test, params), params)
+    pipelines = build_pipelines([pipeline], params)
+    predictions = predict("tiny", method, pipelines, protocol_pairs(split.test, params))
+    rows = score("tiny", predictions, params.thresholds)
     pairs = protocol_pairs(split.test, params)
     done = [(r, p) for r, p in zip(rows.registration, pairs, strict=True) if not r["failed"]]
     assert done, "the untrained network failed every test pair"

@@ -10,8 +10,8 @@ import torch.nn.functional as F
 
 from xspec.model.network import CELL, DUSTBIN, image_to_cells
 from xspec.registration import (
+    BatchEstimate,
     DifferentiablePipeline,
-    Estimate,
     Keypoints,
     WeightedPipeline,
     extract_keypoints,
@@ -535,7 +535,7 @@ class TestPipelines:
     def test_differentiable_recovers_homography(self) -> None:
         src_out, tgt_out, h = _synthetic_pair(self.size)
         est = DifferentiablePipeline()(src_out, tgt_out, self.size, h)
-        assert isinstance(est, Estimate) and est.ok.all()
+        assert isinstance(est, BatchEstimate) and est.ok.all()
         n = (self.size[0] // 8) * (self.size[1] // 8)
         assert est.homography.shape == (1, 3, 3)
         for t in (est.weights, est.match_scores, est.inliers):

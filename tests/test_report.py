@@ -30,7 +30,7 @@ from xspec.report.tables import (
 )
 
 from .conftest import ROOT
-from .test_results import PAIRS, SUCCESS, Study, make_study, records
+from .test_results import H_GT, PAIRS, SUCCESS, Study, make_study, records
 
 PAPER = ROOT / "reports/paper_numbers.yaml"
 SQL = ROOT / "reports/sql"
@@ -50,7 +50,30 @@ def study(tmp_path_factory) -> Study:
             base = rng.random((8, 10))
             scene = np.kron(base, np.ones((8, 8))) * 0.7 + rng.random((64, 80)) * 0.3
             w.write(key, scene, 1.0 - scene, np.zeros((0, 2), np.int64), {"flight": "e01_noon"})
-    return make_study(root, checkpoint)
+    study = make_study(root, checkpoint)
+    _write_predictions(study, root / "predict")
+    return study
+
+
+def _write_predictions(study: Study, folder: Path) -> None:
+    """Predictions of sift and transfer on the study's pairs (warped by its H_GT), for the
+    matches figure; the not-run superpoint gets a file that says so."""
+    from xspec.evaluation.predict import predict_pair, write_predictions
+    from xspec.evaluation.protocol import read_protocol_pair
+    from xspec.methods.registry import build_method
+    from xspec.registration.interface import build_pipelines
+
+    evaluate = study.params.evaluate
+    pairs = [read_protocol_pair(study.root / "test.hdf5", k, H_GT, "thermal") for k in PAIRS]
+    for name in ("sift", "transfer"):
+        spec = evaluate.methods[name]
+        method = build_method(name, spec, evaluate.fast_inference)
+        pipelines = build_pipelines(spec.pipelines, evaluate)
+        predictions = [predict_pair(method, pipelines, pair) for pair in pairs]
+        write_predictions(folder / name / "predictions.h5", name, spec.kind, spec.pipelines,
+                          predictions)  # fmt: skip
+    write_predictions(folder / "superpoint" / "predictions.h5", "superpoint", "superpoint",
+                      ["classical"], [], not_run="no weights")  # fmt: skip
 
 
 class TestBootstrap:
@@ -177,8 +200,8 @@ class TestFigures:
                 success_curves(con, tmp_path / "curves.png"),
                 alignment_overlays(con, study.root / "test.hdf5", "thermal", tmp_path / "ov.png"),
                 matches_figure(
-                    con, study.root / "test.hdf5", "thermal", ["sift", "transfer", "superpoint"],
-                    tmp_path / "matches.png",
+                    con, study.root / "test.hdf5", study.root / "predict", "thermal",
+                    ["sift", "transfer", "superpoint"], tmp_path / "matches.png",
                 ),
             ]  # fmt: skip
         finally:

@@ -11,14 +11,6 @@ import duckdb
 import numpy as np
 import pytest
 
-from xspec.evaluation.evaluate import (
-    FEATURE_COLUMNS,
-    MATCH_COLUMNS,
-    REGISTRATION_COLUMNS,
-    Rows,
-    write_rows,
-)
-from xspec.evaluation.feature_metrics import mean_average_precision
 from xspec.evaluation.results import (
     FEATURES_CSV,
     MATCHES_CSV,
@@ -29,12 +21,20 @@ from xspec.evaluation.results import (
     open_database,
     query,
 )
+from xspec.evaluation.score import (
+    FEATURE_COLUMNS,
+    MATCH_COLUMNS,
+    REGISTRATION_COLUMNS,
+    Rows,
+    write_rows,
+)
 from xspec.params import Params, validate_params
 from xspec.report.tables import run_sql_file
 
 from .conftest import ROOT, tiny_params
 
 SQL = ROOT / "reports/sql"
+VIEWS = SQL / "views.sql"
 INF = math.inf
 H_GT = np.array([[1.0, 0.0, 4.0], [0.0, 1.0, -3.0], [0.0, 0.0, 1.0]])
 PAIRS = ["e01_noon_00000", "e01_noon_00001", "e01_noon_00002", "e01_noon_00003"]
@@ -54,11 +54,10 @@ REPEATABILITY = {"sift": [0.1, math.nan, 0.3, 0.5], "transfer": [0.2, 0.4, 0.6, 
 
 @dataclass(frozen=True)
 class Study:
-    """Hand-written result files: their folders, summaries, params and the built database."""
+    """Hand-written result files: their folders, params and the built database."""
 
     root: Path
     dirs: dict[str, Path]
-    summaries: dict[str, Path]
     params: Params
     db: Path
     matches: dict[str, tuple[list[np.ndarray], list[np.ndarray]]]  # per pair distances, correct
@@ -95,7 +94,7 @@ def _params(root: Path, checkpoint: Path | None) -> Params:
 def make_study(root: Path, checkpoint: Path | None = None) -> Study:
     """sift (classical), transfer (classical + weighted), superpoint (not run)."""
     rng = np.random.default_rng(0)
-    dirs, summaries, matches = {}, {}, {}
+    dirs, matches = {}, {}
     for method in ("sift", "transfer", "superpoint"):
         rows = Rows()
         dist_all, corr_all = [], []
@@ -121,15 +120,32 @@ def make_study(root: Path, checkpoint: Path | None = None) -> Study:
                     {"method": method, "pair": pair, "distance": d, "correct": bool(c)}
                     for d, c in zip(distance, correct, strict=True)
                 ]
-        summary = {"not_run": "superpoint: no weights file given"} if method == "superpoint" else {}
+        not_run = "superpoint: no weights file given" if method == "superpoint" else ""
         dirs[method] = root / "results" / method
-        summaries[method] = root / "metrics" / f"{method}.json"
-        write_rows(rows, summary, dirs[method], summaries[method])
+        write_rows(rows, dirs[method], not_run)
         matches[method] = (dist_all, corr_all)
     params = _params(root, checkpoint)
     db = root / "results.duckdb"
-    build_database(db, dirs, params, "abc123", summaries)
-    return Study(root, dirs, summaries, params, db, matches)
+    build_database(db, dirs, params, "abc123", VIEWS)
+    return Study(root, dirs, params, db, matches)
+
+
+def _reference_map(distances: list[np.ndarray], correct: list[np.ndarray]) -> float:
+    """The test's oracle of the views' mAP: all matches pooled, ranked by ascending distance
+    (ties in file order), sum of precision@k at the correct ones / number of correct."""
+    ranked = np.concatenate(correct)[np.argsort(np.concatenate(distances), kind="stable")]
+    if not ranked.any():
+        return 0.0
+    precision = np.cumsum(ranked) / np.arange(1, len(ranked) + 1)
+    return float(precision[ranked].sum() / ranked.sum())
+
+
+def _views_only() -> duckdb.DuckDBPyConnection:
+    """An in-memory database with the schema and the views, no rows."""
+    con = duckdb.connect()
+    con.execute(SCHEMA)
+    con.execute(VIEWS.read_text())
+    return con
 
 
 @pytest.fixture(scope="module")
@@ -211,8 +227,8 @@ class TestBuildDatabase:
 
     def test_rebuild_replaces_rows(self, study: Study, tmp_path: Path) -> None:
         db = tmp_path / "r.duckdb"
-        first = build_database(db, study.dirs, study.params, "a", study.summaries)
-        second = build_database(db, study.dirs, study.params, "b", study.summaries)
+        first = build_database(db, study.dirs, study.params, "a", VIEWS)
+        second = build_database(db, study.dirs, study.params, "b", VIEWS)
         assert first == second
         assert fetch(db, "SELECT count(*), min(git_rev) FROM runs") == [(1, "b")]
         assert fetch(db, "SELECT count(*) FROM registration")[0][0] == 12
@@ -223,7 +239,7 @@ class TestBuildDatabase:
         raw["evaluate"]["methods"]["transfer"]["options"] = {"threshold": 0.005}
         params = validate_params(raw)
         db = tmp_path / "r.duckdb"
-        build_database(db, {"transfer": study.dirs["transfer"]}, params, "a")
+        build_database(db, {"transfer": study.dirs["transfer"]}, params, "a", VIEWS)
         assert fetch(db, "SELECT threshold, not_run FROM methods") == [(0.005, None)]
 
 
@@ -241,7 +257,7 @@ class TestBuildErrors:
         dirs = self._copy(study, tmp_path)
         (dirs["sift"] / "features.csv").unlink()
         with pytest.raises(ResultsError, match=r"sift/features\.csv: result file not found"):
-            build_database(tmp_path / "r.duckdb", dirs, study.params, "a", study.summaries)
+            build_database(tmp_path / "r.duckdb", dirs, study.params, "a", VIEWS)
 
     def test_bad_value_names_the_file(self, study: Study, tmp_path: Path) -> None:
         dirs = self._copy(study, tmp_path)
@@ -252,44 +268,57 @@ class TestBuildErrors:
         lines[2] = ",".join(cells)
         path.write_text("\n".join(lines) + "\n")
         with pytest.raises(ResultsError, match=r"transfer/registration\.csv: malformed CSV"):
-            build_database(tmp_path / "r.duckdb", dirs, study.params, "a", study.summaries)
+            build_database(tmp_path / "r.duckdb", dirs, study.params, "a", VIEWS)
 
     def test_wrong_header_names_the_file(self, study: Study, tmp_path: Path) -> None:
         dirs = self._copy(study, tmp_path)
         path = dirs["sift"] / "matches.csv"
         path.write_text(path.read_text().replace("distance", "dist", 1))
         with pytest.raises(ResultsError, match=r"sift/matches\.csv: malformed CSV header"):
-            build_database(tmp_path / "r.duckdb", dirs, study.params, "a", study.summaries)
+            build_database(tmp_path / "r.duckdb", dirs, study.params, "a", VIEWS)
 
     def test_empty_file_names_the_file(self, study: Study, tmp_path: Path) -> None:
         dirs = self._copy(study, tmp_path)
         (dirs["sift"] / "matches.csv").write_text("")
         with pytest.raises(ResultsError, match=r"sift/matches\.csv: empty file"):
-            build_database(tmp_path / "r.duckdb", dirs, study.params, "a", study.summaries)
+            build_database(tmp_path / "r.duckdb", dirs, study.params, "a", VIEWS)
 
     def test_rows_of_another_method(self, study: Study, tmp_path: Path) -> None:
         dirs = {"sift": study.dirs["transfer"]}
         with pytest.raises(ResultsError, match=r"rows of method \['transfer'\]"):
-            build_database(tmp_path / "r.duckdb", dirs, study.params, "a")
+            build_database(tmp_path / "r.duckdb", dirs, study.params, "a", VIEWS)
 
     def test_not_run_with_rows(self, study: Study, tmp_path: Path) -> None:
+        dirs = self._copy(study, tmp_path)
+        (dirs["sift"] / "method.json").write_text('{"not_run": "no weights"}')
         with pytest.raises(ResultsError, match="marked not run"):
+            build_database(tmp_path / "r.duckdb", dirs, study.params, "a", VIEWS)
+
+    def test_missing_status_names_the_file(self, study: Study, tmp_path: Path) -> None:
+        dirs = self._copy(study, tmp_path)
+        (dirs["sift"] / "method.json").unlink()
+        with pytest.raises(ResultsError, match=r"sift/method\.json: method status not found"):
+            build_database(tmp_path / "r.duckdb", dirs, study.params, "a", VIEWS)
+
+    def test_missing_views_name_the_file(self, study: Study, tmp_path: Path) -> None:
+        with pytest.raises(ResultsError, match=r"views\.sql: the views' SQL file is missing"):
             build_database(
-                tmp_path / "r.duckdb", {"superpoint": study.dirs["superpoint"], **study.dirs},
-                study.params, "a", {"sift": study.summaries["superpoint"]},
-            )  # fmt: skip
+                tmp_path / "r.duckdb", study.dirs, study.params, "a", tmp_path / "views.sql"
+            )
 
     def test_unknown_method(self, study: Study, tmp_path: Path) -> None:
         with pytest.raises(ResultsError, match="no such method"):
-            build_database(tmp_path / "r.duckdb", {"nope": study.dirs["sift"]}, study.params, "a")
+            build_database(
+                tmp_path / "r.duckdb", {"nope": study.dirs["sift"]}, study.params, "a", VIEWS
+            )
 
     def test_failed_rebuild_keeps_the_old_database(self, study: Study, tmp_path: Path) -> None:
         dirs = self._copy(study, tmp_path)
         db = tmp_path / "r.duckdb"
-        build_database(db, dirs, study.params, "a", study.summaries)
+        build_database(db, dirs, study.params, "a", VIEWS)
         (dirs["sift"] / "registration.csv").unlink()
         with pytest.raises(ResultsError):
-            build_database(db, dirs, study.params, "b", study.summaries)
+            build_database(db, dirs, study.params, "b", VIEWS)
         assert fetch(db, "SELECT git_rev FROM runs") == [("a",)]
 
     def test_open_missing_database(self, tmp_path: Path) -> None:
@@ -312,12 +341,33 @@ class TestSql:
             assert got[key] == pytest.approx(expected)
         assert [r["eps"] for r in rows[:4]] == [2.0, 5.0, 10.0, 25.0]
 
-    def test_map_equals_python(self, study: Study) -> None:
+    def test_map_of_a_hand_computed_ranking(self, tmp_path: Path) -> None:
+        """Ranks by distance: correct, wrong, correct, wrong -> AP = (1/1 + 2/3) / 2."""
+        con = _views_only()
+        con.executemany(
+            "INSERT INTO matches VALUES ('m', 'p', ?, ?, ?)",
+            [(0.3, True, 0), (0.1, True, 1), (0.4, False, 2), (0.2, False, 3)],
+        )
+        con.execute("INSERT INTO features VALUES ('m', 'p', '', 10, 0.5, 0.1, 0.2)")
+        got = con.execute("SELECT map FROM method_features WHERE method = 'm'").fetchone()[0]
+        assert got == pytest.approx((1 + 2 / 3) / 2, abs=1e-12)
+
+    def test_map_without_correct_matches_is_zero_and_without_matches_null(self) -> None:
+        con = _views_only()
+        con.executemany(
+            "INSERT INTO matches VALUES ('wrong', 'p', ?, false, ?)", [(0.1, 0), (0.2, 1)]
+        )
+        for method in ("wrong", "none"):
+            con.execute(f"INSERT INTO features VALUES ('{method}', 'p', '', 10, 0.5, 0.1, 0.2)")
+        got = dict(con.execute("SELECT method, map FROM method_features").fetchall())
+        assert got == {"wrong": 0.0, "none": None}
+
+    def test_map_equals_the_reference(self, study: Study) -> None:
         rows = {r["method"]: r for r in records(study.db, "table2_features.sql")}
         for method in ("sift", "transfer"):
             distances, correct = study.matches[method]
             assert rows[method]["map"] == pytest.approx(
-                mean_average_precision(distances, correct), abs=1e-12
+                _reference_map(distances, correct), abs=1e-12
             )
             assert rows[method]["repeatability"] == pytest.approx(np.nanmean(REPEATABILITY[method]))
             assert rows[method]["mma"] == pytest.approx(0.2)  # NaN of a pair without matches
@@ -329,8 +379,7 @@ class TestSql:
         rng = np.random.default_rng(seed)
         distance = rng.integers(0, 5, 500).astype(float)
         correct = rng.random(500) < 0.2
-        con = duckdb.connect()
-        con.execute(SCHEMA)
+        con = _views_only()
         con.executemany(
             "INSERT INTO matches VALUES ('m', 'p', ?, ?, ?)",
             [
@@ -340,7 +389,7 @@ class TestSql:
         )
         con.execute("INSERT INTO features VALUES ('m', 'p', '', 10, 0.5, 0.1, 0.2)")
         got = con.execute("SELECT map FROM method_features WHERE method = 'm'").fetchone()[0]
-        assert got == pytest.approx(mean_average_precision([distance], [correct]), abs=1e-12)
+        assert got == pytest.approx(_reference_map([distance], [correct]), abs=1e-12)
 
     def test_table4_and_headline(self, study: Study) -> None:
         t4 = records(study.db, "table4_ablation.sql")
@@ -357,11 +406,11 @@ class TestSql:
         for name in ("multipoint", "multipoint_t5e_3", "multipoint_t1_5e_3"):
             dirs[name] = tmp_path / name
             dirs[name].mkdir()
-            for file in ("registration.csv", "features.csv", "matches.csv"):
+            for file in ("registration.csv", "features.csv", "matches.csv", "method.json"):
                 text = (study.dirs["transfer"] / file).read_text()
                 (dirs[name] / file).write_text(text.replace("transfer,", f"{name},"))
         db = tmp_path / "r.duckdb"
-        build_database(db, dirs, study.params, "a")
+        build_database(db, dirs, study.params, "a", VIEWS)
         rows = records(db, "table3_threshold.sql")
         assert [(r["method"], r["threshold"]) for r in rows] == [
             ("multipoint", 1.5e-2), ("multipoint_t5e_3", 5e-3), ("multipoint_t1_5e_3", 1.5e-3),

@@ -231,7 +231,7 @@ class PipelineParams(Section):
 
 
 class RansacParams(Section):
-    """The weighted pipeline's RANSAC (inference: no ground truth)."""
+    """A RANSAC at test time: ``evaluate.classical`` (OpenCV's) and ``evaluate.weighted.ransac``."""
 
     threshold: Annotated[float, Field(gt=0.0)] = 3.0  # pixels, inlier reprojection error
     confidence: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.999
@@ -283,30 +283,40 @@ class PretrainParams(Section):
     variants: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], PretrainVariant]
 
 
-MethodKind = Literal["sift", "orb", "lghd", "superpoint", "learned"]
-
-
 class EvaluateMethod(Section):
-    """One method of the evaluation (stage evaluate@<name>).
+    """One method of the evaluation (stage predict@<name>).
 
-    ``source`` is the file that defines the method's features, a DVC dependency of the stage:
-    the checkpoint for ``learned``, the implementing module for a baseline. ``options`` go to
-    ``xspec.methods.get_method`` (e.g. ``threshold`` of a learned detector, ``weights`` of
-    SuperPoint).
+    ``kind`` is a registered feature method (``xspec.methods.registry``) and ``options`` are
+    validated against its settings model (e.g. ``threshold`` of a learned detector, ``weights``
+    of SuperPoint). ``source`` is the file that defines the method's features, a DVC dependency
+    of the stage: the checkpoint for ``learned``, the implementing module for a baseline.
+    ``pipelines`` are registered registration pipelines (``xspec.registration.interface``).
     """
 
-    kind: MethodKind
+    kind: str
     source: str
-    pipelines: Annotated[list[Literal["classical", "weighted"]], Field(min_length=1)]
+    pipelines: Annotated[list[str], Field(min_length=1)]
     options: dict[str, float | int | str | None] = {}
 
     @model_validator(mode="after")
-    def _weighted_needs_dense_maps(self) -> EvaluateMethod:
-        if "weighted" in self.pipelines and self.kind != "learned":
-            raise ValueError(
-                f"pipelines = {self.pipelines}: the weighted pipeline needs a learned method's "
-                f"dense maps, {self.kind!r} has none"
-            )
+    def _registered(self) -> EvaluateMethod:
+        # Imported here: the registries import the implementations (torch, OpenCV).
+        from xspec.methods.registry import METHODS, is_dense
+        from xspec.registration.interface import PIPELINES, needs_dense
+
+        if self.kind not in METHODS.names():
+            raise ValueError(f"kind {self.kind!r}: known methods are {', '.join(METHODS.names())}")
+        METHODS.get(self.kind).validate(self.options)
+        for name in self.pipelines:
+            if name not in PIPELINES.names():
+                raise ValueError(
+                    f"pipelines: {name!r} is not a pipeline; known: {', '.join(PIPELINES.names())}"
+                )
+            if needs_dense(name) and not is_dense(self.kind):
+                raise ValueError(
+                    f"pipelines = {self.pipelines}: the {name} pipeline needs a learned method's "
+                    f"dense maps, {self.kind!r} has none"
+                )
         return self
 
 
@@ -332,7 +342,7 @@ class EvalThresholds(Section):
 
 
 class EvaluateParams(Section):
-    """The test protocol and every method evaluated on it (stages evaluate@<method>)."""
+    """The test protocol and every method evaluated on it (stages predict@<method>, score)."""
 
     seed: Seed = 0
     source_spectrum: Literal["thermal", "optical"] = "thermal"  # the unwarped image of a pair

@@ -1,9 +1,9 @@
 """Register a thermal image onto a visible one with a trained checkpoint or a baseline.
 
 The library side of ``xspec register``: read two image files of any size, run a feature method and
-one of the evaluation's registration pipelines on them (the same code and settings as
-``xspec.evaluation.evaluate``: source = thermal, target = visible), and write the homography,
-an overlay and a match figure.
+one of the evaluation's registration pipelines on them (the evaluation's one registration path,
+:func:`xspec.evaluation.predict.register_pair`, with its settings: source = thermal, target =
+visible), and write the homography, an overlay and a match figure.
 
 Conventions:
 
@@ -23,25 +23,30 @@ Conventions:
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import cv2
 import numpy as np
 
 from xspec.errors import UserError
-from xspec.evaluation.evaluate import weighted_pipeline
-from xspec.methods import METHODS, FeatureMethod, Learned, get_method
+from xspec.evaluation.predict import register_pair
+from xspec.methods import METHODS, FeatureMethod, Learned
+from xspec.methods.registry import build_method, is_dense, method_context
 from xspec.model.network import CELL
-from xspec.params import EvaluateParams
-from xspec.registration.classical import classical_register
+from xspec.params import EvaluateMethod, EvaluateParams
+from xspec.registration.interface import (
+    PIPELINES,
+    Estimate,
+    build_pipeline,
+    needs_dense,
+    pipeline_settings,
+)
 
 MIN_SIZE = 16  # the network's coarsest level (1/8) needs 2 cells for its reflection padding
 UNIT_SLACK = 1e-5  # float images within this of [0, 1] are taken as [0, 1] and clipped
 MAX_AREA_RATIO = 1000.0  # a plausible estimate changes the thermal image's area by less
-PIPELINES = ("classical", "weighted")
-Pipeline = Literal["classical", "weighted"]
 DIRECTION = (
     "thermal -> visible: [x_v, y_v, 1] ~ H [x_t, y_t, 1], (x, y) pixels, integer coordinates "
     "at pixel centres"
@@ -120,47 +125,30 @@ def check_size(image: np.ndarray, name: str) -> None:
 
 
 @dataclass(frozen=True)
-class Registration:
-    """Outcome of :func:`register_images`.
+class Registration(Estimate):
+    """Outcome of :func:`register_images`: the pipeline's :class:`Estimate` (thermal -> visible;
+    ``dst_points`` are the weighted pipeline's pseudo-targets) and a warning.
 
     Attributes:
-        homography: (3, 3) float64 thermal -> visible pixels, H[2, 2] = 1; None on failure.
-        reason: "" on success, else why the estimate failed.
-        src_points: (M, 2) float64 matched thermal points (x, y).
-        dst_points: (M, 2) float64 their visible counterparts (the weighted pipeline's
-            pseudo-targets).
-        inliers: (M,) bool.
         warning: "" or why the estimate is implausible (see :func:`implausibility`); such an
             estimate is kept, as the evaluation keeps it.
     """
 
-    homography: np.ndarray | None
-    reason: str
-    src_points: np.ndarray
-    dst_points: np.ndarray
-    inliers: np.ndarray
     warning: str = ""
 
-    @property
-    def ok(self) -> bool:
-        return self.homography is not None
-
-    @property
-    def n_matches(self) -> int:
-        return len(self.src_points)
-
-    @property
-    def n_inliers(self) -> int:
-        return int(self.inliers.sum())
+    @classmethod
+    def of(cls, estimate: Estimate, warning: str = "") -> Registration:
+        return cls(**{f.name: getattr(estimate, f.name) for f in fields(estimate)}, warning=warning)
 
 
 def check_pipeline(pipeline: str, learned: bool, method: str) -> None:
-    """UserError unless ``pipeline`` is known and, for "weighted", ``method`` is learned."""
-    if pipeline not in PIPELINES:
-        raise UserError(f"unknown pipeline {pipeline!r}; known: {', '.join(PIPELINES)}")
-    if pipeline == "weighted" and not learned:
+    """UserError unless ``pipeline`` is registered and, if it needs dense maps, the method is
+    learned."""
+    if pipeline not in PIPELINES.names():
+        raise UserError(f"unknown pipeline {pipeline!r}; known: {', '.join(PIPELINES.names())}")
+    if needs_dense(pipeline) and not learned:
         raise UserError(
-            f"the weighted pipeline needs a learned checkpoint's dense maps; {method!r} has "
+            f"the {pipeline} pipeline needs a learned checkpoint's dense maps; {method!r} has "
             "none (use --pipeline classical)"
         )
 
@@ -169,7 +157,7 @@ def register_images(
     thermal: np.ndarray,
     visible: np.ndarray,
     method: FeatureMethod,
-    pipeline: Pipeline,
+    pipeline: str,
     params: EvaluateParams,
     names: tuple[str, str] = ("thermal", "visible"),
 ) -> Registration:
@@ -177,19 +165,20 @@ def register_images(
 
     Args:
         thermal: (H, W) float32 in [0, 1], the source.
-        visible: (H', W') float32 in [0, 1], the target (same size as ``thermal`` for the
-            weighted pipeline, after the crop of learned methods).
+        visible: (H', W') float32 in [0, 1], the target (same size as ``thermal`` for a
+            pipeline on dense maps, after the crop of learned methods).
         method: a feature method; a :class:`Learned` one gets both images cropped to
             multiples of 8.
-        pipeline: "classical" (any method) or "weighted" (learned methods).
-        params: the evaluation's settings (``classical``, ``weighted``).
+        pipeline: a registered pipeline ("classical" for any method, "weighted" for learned
+            ones).
+        params: the evaluation's settings (``evaluate.<pipeline>``).
         names: the images' names in error messages (e.g. their files).
 
     Returns:
         :class:`Registration`; a failed estimate is ``homography=None`` with a reason.
 
     Raises:
-        UserError: an image too small, a weighted pipeline without dense maps or with images of
+        UserError: an image too small, a pipeline on dense maps without them or with images of
             different sizes.
     """
     learned = isinstance(method, Learned)
@@ -198,35 +187,19 @@ def register_images(
         check_size(image, name)
     if learned:
         thermal, visible = crop_to_cells(thermal), crop_to_cells(visible)
-    if pipeline == "weighted" and thermal.shape != visible.shape:
+    if needs_dense(pipeline) and thermal.shape != visible.shape:
         raise UserError(
-            f"the weighted pipeline needs two images of the same size: {names[0]} is "
+            f"the {pipeline} pipeline needs two images of the same size: {names[0]} is "
             f"{thermal.shape[0]}x{thermal.shape[1]}, {names[1]} is "
             f"{visible.shape[0]}x{visible.shape[1]} (after cropping to multiples of {CELL}); "
             "resize one or use --pipeline classical"
         )
-    fs, ft = method(thermal), method(visible)
-    if pipeline == "classical":
-        r = params.classical
-        result = classical_register(
-            fs.keypoints, fs.descriptors, ft.keypoints, ft.descriptors, fs.binary,
-            r.threshold, r.confidence, r.max_iters, r.seed,
-        )  # fmt: skip
-        src = np.asarray(fs.keypoints, np.float64)[result.matches[:, 0]].reshape(-1, 2)
-        dst = np.asarray(ft.keypoints, np.float64)[result.matches[:, 1]].reshape(-1, 2)
-        h = result.homography
-        warning = "" if h is None else implausibility(h, thermal.shape)
-        return Registration(h, result.reason, src, dst, result.inliers, warning)
-    if fs.dense is None or ft.dense is None:
-        raise UserError(f"{method.name}: the weighted pipeline needs dense maps")
-    est = weighted_pipeline(params)(fs.dense, ft.dense, thermal.shape)
-    src = est.src_points[0].double().cpu().numpy()
-    dst = est.dst_points[0].double().cpu().numpy()
-    inliers = est.inliers[0].cpu().numpy() > 0.5
-    if not bool(est.ok[0]):
-        return Registration(None, "weighted RANSAC or DLT failed", src, dst, inliers)
-    h = est.homography[0].double().cpu().numpy()
-    return Registration(h, "", src, dst, inliers, implausibility(h, thermal.shape))
+    _, _, estimates = register_pair(
+        method, {pipeline: build_pipeline(pipeline, params)}, thermal, visible
+    )
+    est = estimates[pipeline]
+    warning = "" if est.homography is None else implausibility(est.homography, thermal.shape)
+    return Registration.of(est, warning)
 
 
 def implausibility(homography: np.ndarray, source_shape: tuple[int, int]) -> str:
@@ -257,39 +230,40 @@ def implausibility(homography: np.ndarray, source_shape: tuple[int, int]) -> str
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """A resolved ``--method``: the name in outputs, the kind and ``get_method`` options."""
+    """A resolved ``--method``: the name in outputs and its ``evaluate.methods``-style entry."""
 
     name: str
-    kind: str
-    options: dict[str, Any]
+    spec: EvaluateMethod
+    fast: bool
+
+    @property
+    def kind(self) -> str:
+        return self.spec.kind
 
     @property
     def learned(self) -> bool:
-        return self.kind == "learned"
+        return is_dense(self.spec.kind)
 
     def build(self) -> FeatureMethod:
-        """The feature method (loads a checkpoint)."""
-        return get_method(self.kind, **self.options)
+        """The feature method (loads a checkpoint), as the predict stage builds it."""
+        return build_method(self.name, self.spec, self.fast)
 
 
 def resolve_method(method: str, params: EvaluateParams) -> MethodSpec:
     """What ``--method`` names, in this order: a checkpoint file (a path, or a name ending in
     .pt/.ckpt), an entry of params ``evaluate.methods`` (its kind, source and options, as the
-    evaluate stage builds it), or a baseline kind (sift, orb, lghd, superpoint)."""
-    # Learned methods are built as the evaluate stage builds them (its inference settings).
-    learned = {"fast": params.fast_inference}
+    predict stage builds it), or a baseline kind (sift, orb, lghd, superpoint)."""
+    fast = params.fast_inference
     if method.endswith((".pt", ".ckpt")) or "/" in method or Path(method).is_file():
         path = Path(method)
-        return MethodSpec(path.stem, "learned", {"checkpoint": path, "name": path.stem, **learned})
+        spec = EvaluateMethod(kind="learned", source=str(path), pipelines=["classical"])
+        return MethodSpec(path.stem, spec, fast)
     if method in params.methods:
-        spec = params.methods[method]
-        options = dict(spec.options)
-        if spec.kind == "learned":
-            options.update(checkpoint=spec.source, name=method, **learned)
-        return MethodSpec(method, spec.kind, options)
-    if method in METHODS and method != "learned":
-        return MethodSpec(method, method, {})
-    baselines = [m for m in METHODS if m != "learned"]
+        return MethodSpec(method, params.methods[method], fast)
+    baselines = [m for m in METHODS.names() if not method_context(m, m, "", fast)]
+    if method in baselines:
+        spec = EvaluateMethod(kind=method, source="", pipelines=["classical"])
+        return MethodSpec(method, spec, fast)
     raise UserError(
         f"--method {method!r}: not a checkpoint file, an evaluate.methods entry "
         f"({', '.join(sorted(params.methods))}) or a baseline ({', '.join(baselines)})"
@@ -309,7 +283,7 @@ def register_files(
     thermal_path: str | Path,
     visible_path: str | Path,
     method: str,
-    pipeline: Pipeline | None,
+    pipeline: str | None,
     params: EvaluateParams,
     out_dir: str | Path,
 ) -> RegisterOutput:
@@ -350,7 +324,7 @@ def register_files(
             "thermal": {"path": names[0], "shape": list(thermal.shape)},
             "visible": {"path": names[1], "shape": list(visible.shape)},
         },
-        "settings": getattr(params, pipeline).model_dump(),
+        "settings": pipeline_settings(pipeline, params).model_dump(),
     }
     files["json"].write_text(json.dumps(record, indent=1) + "\n")
     _write_png(files["matches"], draw_matches(thermal, visible, result))

@@ -1,8 +1,9 @@
-"""Standalone feature metrics of the classical pipeline, as SuperPoint and MultiPoint compute them.
+"""Per-pair feature metrics of the classical pipeline, as SuperPoint and MultiPoint compute them.
 
-Per pair: repeatability, matching score and mean matching accuracy (MMA); over the dataset:
-mean average precision (mAP) of the matches ranked by descriptor distance; over the pairs:
-success rates of the registration error (ACE). Every distance threshold is an argument.
+Per pair: repeatability, matching score, mean matching accuracy (MMA) and the correctness of
+each match. Aggregates over pairs (means, mAP of the matches ranked by descriptor distance,
+success rates of the ACE) are defined once, in SQL (``reports/sql/views.sql``). Every distance
+threshold is an argument.
 
 Definitions (source image s, target image t of the same size, ground truth H mapping s -> t):
 
@@ -20,22 +21,14 @@ Definitions (source image s, target image t of the same size, ground truth H map
   detections in the shared view, averaged over the two images. With mutual nearest neighbours
   the correct matches are the same in both directions.
 - **MMA**: correct / reported matches.
-- **AP**: the matches ranked by ascending descriptor distance, AP = sum_k precision@k *
-  1[match k correct] / n_correct, recall relative to the number of correct matches among the
-  ranked ones (not to all possible correspondences). mAP pools the matches of all pairs into one
-  ranking ("over the dataset").
 """
 
 from __future__ import annotations
-
-from collections.abc import Iterable, Sequence
 
 import numpy as np
 import torch
 
 from xspec.data.homography import points_inside, warp_points
-
-SUCCESS_THRESHOLDS: tuple[float, ...] = (2.0, 5.0, 10.0, 25.0)
 
 
 def _points(points: np.ndarray, name: str) -> np.ndarray:
@@ -168,72 +161,3 @@ def mean_matching_accuracy(correct: np.ndarray) -> float:
     """Correct / reported matches: (M,) bool -> float, nan if there is no match."""
     correct = np.asarray(correct, bool).reshape(-1)
     return float(correct.mean()) if len(correct) else float("nan")
-
-
-def average_precision(distances: np.ndarray, correct: np.ndarray) -> float:
-    """Area under the precision-recall curve of matches ranked by ascending distance.
-
-    AP = sum over ranks k of precision@k * 1[match k correct] / n_correct, recall relative to
-    the number of correct matches among the ranked ones. Ties keep the input order (stable sort).
-
-    Args:
-        distances: (M,) descriptor distances.
-        correct: (M,) bool.
-
-    Returns:
-        AP in [0, 1]; 0 if no match is correct; nan if there is no match.
-    """
-    distances = np.asarray(distances, np.float64).reshape(-1)
-    correct = np.asarray(correct, bool).reshape(-1)
-    if len(distances) != len(correct):
-        raise ValueError(f"{len(distances)} distances but {len(correct)} correctness flags")
-    if len(correct) == 0:
-        return float("nan")
-    ranked = correct[np.argsort(distances, kind="stable")]
-    n_correct = int(ranked.sum())
-    if n_correct == 0:
-        return 0.0
-    hits = np.cumsum(ranked)
-    precision = hits / np.arange(1, len(ranked) + 1)
-    return float(precision[ranked].sum() / n_correct)
-
-
-def mean_average_precision(
-    distances_all: Iterable[np.ndarray], correct_all: Iterable[np.ndarray]
-) -> float:
-    """AP of the matches of all pairs pooled into one ranking (mAP "over the dataset").
-
-    Args:
-        distances_all: per pair (M_i,) descriptor distances.
-        correct_all: per pair (M_i,) bool.
-
-    Returns:
-        :func:`average_precision` of the concatenation; nan if there is no match at all.
-    """
-    distances = [np.asarray(d, np.float64).reshape(-1) for d in distances_all]
-    correct = [np.asarray(c, bool).reshape(-1) for c in correct_all]
-    if len(distances) != len(correct):
-        raise ValueError(f"{len(distances)} pairs of distances but {len(correct)} of flags")
-    if not distances:
-        return float("nan")
-    return average_precision(np.concatenate(distances), np.concatenate(correct))
-
-
-def success_rates(
-    ace: np.ndarray, thresholds: Sequence[float] = SUCCESS_THRESHOLDS
-) -> dict[float, float]:
-    """Share of pairs with ACE below each threshold.
-
-    Args:
-        ace: (P,) mean corner errors in pixels; inf (or nan) is a failure, counted, never dropped.
-        thresholds: the pixel thresholds eps.
-
-    Returns:
-        {eps: share of pairs with ace < eps}; nan shares if there is no pair.
-    """
-    ace = np.asarray(ace, np.float64).reshape(-1)
-    with np.errstate(invalid="ignore"):
-        return {
-            float(eps): float((ace < eps).mean()) if len(ace) else float("nan")
-            for eps in thresholds
-        }

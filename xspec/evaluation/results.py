@@ -1,4 +1,4 @@
-"""The results database: DuckDB tables built from the per-pair CSV files of the evaluate stages.
+"""The results database: DuckDB tables built from the per-pair CSV files of the score stage.
 
 Tables (one row per ...):
 
@@ -12,12 +12,13 @@ Tables (one row per ...):
   where undefined, e.g. MMA without a match).
 - ``matches``: mutual-nearest-neighbour match of the classical pipeline. ``method, pair``,
   ``distance`` (DOUBLE, L2 or Hamming bits), ``correct`` (BOOLEAN), ``idx`` (BIGINT, the match's
-  row number in its method's file, 0-based: the tie-break of the mAP ranking, as Python's stable
-  sort in :func:`xspec.evaluation.feature_metrics.mean_average_precision`).
+  row number in its method's file, 0-based: the tie-break of the mAP ranking).
 - ``methods``: method of ``evaluate.methods`` that was given. ``method``, ``position`` (its
   place in params), ``kind, source``, ``pipelines`` (VARCHAR[]), ``options`` (JSON),
   ``threshold`` (DOUBLE, the learned detector's heatmap threshold, NULL for a baseline),
   ``not_run`` (VARCHAR reason, NULL when the method ran).
+Views (their one definition is ``reports/sql/views.sql``, created by :func:`build_database`):
+
 - ``method_features`` (a view): one row per method with classical features: ``pairs``,
   ``n_keypoints, repeatability, matching_score, mma`` (per-pair means over defined values) and
   ``map`` (pooled over all the method's matches), the numbers of Tables II and III.
@@ -28,8 +29,7 @@ Tables (one row per ...):
   ``created`` (TIMESTAMP, UTC), ``git_rev`` (VARCHAR), ``params`` (JSON, the whole params.yaml).
 
 NaN in a CSV becomes NULL (so ``avg`` is the per-pair mean over defined values, as ``nanmean``);
-a NaN ACE becomes ``+inf`` (a failure, as
-:func:`xspec.evaluation.feature_metrics.success_rates` counts it).
+a NaN ACE becomes ``+inf`` (a failure).
 """
 
 from __future__ import annotations
@@ -52,7 +52,7 @@ from xspec.params import Params
 
 H_COLUMNS = [f"h_gt_{i}" for i in range(9)] + [f"h_est_{i}" for i in range(9)]
 
-# Column types of the CSV files as xspec.evaluation.evaluate.write_rows writes them (same order).
+# Column types of the CSV files as xspec.evaluation.score.write_rows writes them (same order).
 REGISTRATION_CSV: dict[str, str] = {
     "method": "VARCHAR", "pipeline": "VARCHAR", "pair": "VARCHAR", "flight": "VARCHAR",
     "ace": "DOUBLE", "n_matches": "INTEGER", "n_inliers": "INTEGER", "failed": "BOOLEAN",
@@ -88,55 +88,6 @@ CREATE TABLE matches (
     method VARCHAR NOT NULL, pair VARCHAR NOT NULL, distance DOUBLE, correct BOOLEAN NOT NULL,
     idx BIGINT NOT NULL
 );
--- Per method: the classical pipeline's feature metrics (per-pair means over the pairs where they
--- are defined, as numpy's nanmean) and mAP: all matches of a method pooled into one ranking by
--- ascending descriptor distance (ties in file order, idx),
---   AP = sum over ranks k of precision@k * [match k correct] / (number of correct matches),
--- 0 when no match is correct, NULL without matches
--- (xspec.evaluation.feature_metrics.average_precision).
-CREATE VIEW method_features AS
-WITH ranked AS (
-    SELECT method, correct, sum(correct::INTEGER) OVER w AS hits, row_number() OVER w AS k
-    FROM matches
-    WINDOW w AS (PARTITION BY method ORDER BY distance, idx
-                 ROWS BETWEEN UNBOUNDED PRECEDING AND CURRENT ROW)
-),
-ap AS (
-    SELECT method,
-        CASE WHEN count_if(correct) = 0 THEN 0.0
-            ELSE sum(CASE WHEN correct THEN hits / k END) / count_if(correct) END AS map
-    FROM ranked GROUP BY method
-),
-per_pair AS (
-    SELECT method, count(*) AS pairs, avg(n_keypoints) AS n_keypoints,
-        avg(repeatability) AS repeatability, avg(matching_score) AS matching_score,
-        avg(mma) AS mma
-    FROM features GROUP BY method
-)
-SELECT method, pairs, n_keypoints, repeatability, matching_score, mma, ap.map
-FROM per_pair LEFT JOIN ap USING (method);
--- Per method, pipeline of the method and eps of the run's evaluate.thresholds.success_px:
--- success = share of the method's test pairs with ACE < eps px, a failed estimate counting as a
--- failure (never dropped); a method that was not run has pairs = 0 and NULL success.
-CREATE VIEW method_success AS
-WITH eps AS (
-    SELECT unnest(CAST(params -> '$.evaluate.thresholds.success_px' AS DOUBLE[])) AS eps
-    FROM (SELECT params FROM runs ORDER BY created DESC LIMIT 1)
-),
-targets AS (
-    SELECT method, position, kind, unnest(pipelines) AS pipeline, not_run FROM methods
-)
-SELECT
-    t.pipeline, t.method, t.kind, t.position, e.eps,
-    count(r.pair) AS pairs,
-    count_if(NOT r.failed AND r.ace < e.eps) AS successes,
-    CASE WHEN count(r.pair) > 0
-        THEN count_if(NOT r.failed AND r.ace < e.eps) / count(r.pair) END AS success,
-    t.not_run
-FROM targets t
-CROSS JOIN eps e
-LEFT JOIN registration r ON r.method = t.method AND r.pipeline = t.pipeline
-GROUP BY t.pipeline, t.method, t.kind, t.position, e.eps, t.not_run;
 """
 
 
@@ -235,15 +186,14 @@ def _load_csv(con: duckdb.DuckDBPyConnection, table: str, path: Path, method: st
         con.execute("DROP TABLE IF EXISTS staged")
 
 
-def _not_run(summary: Path | None) -> str | None:
-    if summary is None:
-        return None
-    if not summary.is_file():
-        raise ResultsError(f"{summary}: evaluation summary not found (run its evaluate stage)")
+def _not_run(status: Path) -> str | None:
+    """The reason in a method's ``method.json`` (written by the score stage), None if it ran."""
+    if not status.is_file():
+        raise ResultsError(f"{status}: method status not found (run the score stage)")
     try:
-        data = json.loads(summary.read_text())
+        data = json.loads(status.read_text())
     except json.JSONDecodeError as err:
-        raise ResultsError(f"{summary}: not valid JSON: {err}") from err
+        raise ResultsError(f"{status}: not valid JSON: {err}") from err
     reason = data.get("not_run") if isinstance(data, dict) else None
     return None if reason is None else str(reason)
 
@@ -279,9 +229,9 @@ def build_database(
     result_dirs: Mapping[str, str | Path],
     params: Params,
     git_rev: str,
-    summaries: Mapping[str, str | Path] | None = None,
+    views: str | Path,
 ) -> dict[str, int]:
-    """(Re)create the results database from the evaluate stages' CSV files.
+    """(Re)create the results database from the score stage's CSV files.
 
     The database is written to a temporary file next to ``db_path`` and moved over it at the
     end, so a rebuild replaces the old rows (never duplicates them) and a reader never sees a
@@ -289,20 +239,20 @@ def build_database(
 
     Args:
         db_path: the DuckDB file to write (parent folders are created).
-        result_dirs: method name -> folder with ``registration.csv``, ``features.csv`` and
-            ``matches.csv`` (as :func:`xspec.evaluation.evaluate.write_rows` writes them).
-            Every name must be in ``params.evaluate.methods``.
+        result_dirs: method name -> folder with ``registration.csv``, ``features.csv``,
+            ``matches.csv`` and ``method.json`` (as :func:`xspec.evaluation.score.write_rows`
+            writes them; ``method.json`` with ``not_run`` marks the method "not run", and its
+            CSV files must then hold no rows). Every name must be in ``params.evaluate.methods``.
         params: the validated params the rows were produced with (stored as JSON in ``runs``).
         git_rev: the revision of the code, stored in ``runs``.
-        summaries: method name -> its summary JSON; a summary with ``not_run`` marks the method
-            "not run" (its CSV files must then hold no rows).
+        views: the SQL file of the views (``reports/sql/views.sql``).
 
     Returns:
         Rows per table, e.g. ``{"registration": 96, "features": 48, "matches": 7072, ...}``.
 
     Raises:
-        ResultsError: an unknown method, a missing or malformed CSV or summary (named), or rows
-            that contradict a "not run" summary.
+        ResultsError: an unknown method, a missing or malformed CSV, status or views file
+            (named), or rows that contradict a "not run" status.
     """
     db_path = Path(db_path)
     unknown = sorted(set(result_dirs) - set(params.evaluate.methods))
@@ -311,8 +261,11 @@ def build_database(
             f"results of {unknown} given, but evaluate.methods has no such method "
             f"(it has {sorted(params.evaluate.methods)})"
         )
-    summaries = summaries or {}
-    not_run = {m: _not_run(Path(summaries[m]) if m in summaries else None) for m in result_dirs}
+    not_run = {m: _not_run(Path(folder) / "method.json") for m, folder in result_dirs.items()}
+    views = Path(views)
+    if not views.is_file():
+        raise ResultsError(f"{views}: the views' SQL file is missing")
+    views_sql = views.read_text()
     db_path.parent.mkdir(parents=True, exist_ok=True)
     tmp = db_path.with_name(f".{db_path.name}.tmp")
     for stale in (tmp, tmp.with_name(tmp.name + ".wal")):
@@ -321,6 +274,10 @@ def build_database(
         con = duckdb.connect(str(tmp))
         try:
             counts = _fill(con, result_dirs, params, git_rev, not_run)
+            try:
+                con.execute(views_sql)
+            except duckdb.Error as err:
+                raise ResultsError(f"{views}: {err}") from err
         finally:
             con.close()
         os.replace(tmp, db_path)

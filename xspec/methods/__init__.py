@@ -1,4 +1,6 @@
-"""Feature methods behind one interface: ``get_method(name, **options)(image) -> Features``.
+"""Feature methods behind one interface: ``get_method(kind, **options)(image) -> Features``.
+
+Each module registers its method in :data:`METHODS` (``xspec.methods.registry``):
 
 =========== ======================================================== =======================
 name        method                                                   descriptors
@@ -13,44 +15,13 @@ learned     a MultiPoint checkpoint of ours (+ dense maps)           (N, D) floa
 
 from __future__ import annotations
 
-import inspect
-from collections.abc import Callable
-from typing import Any
-
-from xspec.errors import UserError
 from xspec.methods.base import FeatureMethod, Features, MethodNotRun
 from xspec.methods.learned import Learned
 from xspec.methods.lghd import Lghd, lghd_descriptors
 from xspec.methods.orb import Orb
+from xspec.methods.registry import METHODS, get_method, is_dense
 from xspec.methods.sift import Sift
 from xspec.methods.superpoint import SuperPoint
-
-METHODS: dict[str, Callable[..., FeatureMethod]] = {
-    "sift": Sift,
-    "orb": Orb,
-    "lghd": Lghd,
-    "superpoint": SuperPoint,
-    "learned": Learned,
-}
-
-
-def get_method(kind: str, /, **options: Any) -> FeatureMethod:
-    """The feature method ``kind`` built with ``options`` (its constructor's keyword arguments;
-    positional-only, so an option may itself be called ``name``).
-
-    Raises:
-        UserError: an unknown name (the message lists the known ones) or bad options.
-        MethodNotRun (a UserError): the method cannot run here, e.g. SuperPoint without weights.
-    """
-    if kind not in METHODS:
-        raise UserError(f"unknown feature method {kind!r}; known: {', '.join(METHODS)}")
-    factory = METHODS[kind]
-    try:
-        inspect.signature(factory).bind(**options)
-    except TypeError as err:  # an option the constructor does not take, or a missing one
-        raise UserError(f"{kind}: bad options {sorted(options)}: {err}") from err
-    return factory(**options)
-
 
 __all__ = [
     "METHODS",
@@ -63,5 +34,6 @@ __all__ = [
     "SuperPoint",
     "Sift",
     "get_method",
+    "is_dense",
     "lghd_descriptors",
 ]

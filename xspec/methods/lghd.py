@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
+from pydantic import NonNegativeInt, PositiveInt
 
 from xspec.errors import UserError
 from xspec.methods.base import (
@@ -31,6 +32,8 @@ from xspec.methods.base import (
     strongest,
     to_uint8,
 )
+from xspec.methods.registry import METHODS
+from xspec.registry import Settings
 
 SCALES = 4
 ORIENTATIONS = 6
@@ -135,6 +138,15 @@ def lghd_descriptors(image: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
     return (hist.reshape(len(keypoints), DIM) / np.sqrt(SCALES)).astype(np.float32)
 
 
+class LghdSettings(Settings):
+    """FAST threshold (8-bit intensities), the strongest keypoints kept, border dropped."""
+
+    threshold: NonNegativeInt = 10
+    max_keypoints: PositiveInt | None = 2000
+    border: NonNegativeInt = PATCH // 2
+
+
+@METHODS.register("lghd", settings=LghdSettings)
 class Lghd:
     """FAST keypoints (OpenCV, with non-maximum suppression) described by LGHD.
 

@@ -2,17 +2,31 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Annotated, Any
 
 import cv2
 import numpy as np
+from pydantic import Field, NonNegativeInt, PositiveInt
 
 from xspec.errors import UserError
 from xspec.methods.base import Features, check_image, cv2_error_text, empty_features, to_uint8
+from xspec.methods.registry import METHODS
+from xspec.registry import Settings
 
 DIM = 128
 
 
+class SiftSettings(Settings):
+    """``cv2.SIFT_create`` arguments (OpenCV's defaults)."""
+
+    nfeatures: NonNegativeInt = 0
+    nOctaveLayers: PositiveInt = 3  # noqa: N815 (OpenCV's names)
+    contrastThreshold: Annotated[float, Field(ge=0.0)] = 0.04  # noqa: N815
+    edgeThreshold: Annotated[float, Field(gt=0.0)] = 10.0  # noqa: N815
+    sigma: Annotated[float, Field(gt=0.0)] = 1.6
+
+
+@METHODS.register("sift", settings=SiftSettings)
 class Sift:
     """``cv2.SIFT_create(**options)``; scores are the keypoint responses, descriptors (N, 128)."""
 

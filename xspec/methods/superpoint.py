@@ -13,10 +13,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Annotated
 
 import numpy as np
 import torch
 import torch.nn.functional as F
+from pydantic import Field, NonNegativeInt, PositiveInt
 from torch import Tensor, nn
 
 from xspec.methods.base import (
@@ -28,7 +30,9 @@ from xspec.methods.base import (
     empty_features,
     heatmap_keypoints,
 )
+from xspec.methods.registry import METHODS
 from xspec.model.network import CELL, logits_to_heatmap, sample_descriptors
+from xspec.registry import Settings
 
 DIM = 256
 HINT = "set evaluate.methods.superpoint.options.weights to the MagicLeap superpoint_v1.pth"
@@ -116,6 +120,18 @@ def load_superpoint(weights: str | Path | None) -> SuperPointNet:
     return net.eval()
 
 
+class SuperPointSettings(Settings):
+    """SuperPoint's ``options``: the user's weights file and MagicLeap's detection settings."""
+
+    weights: str | Path | None = None
+    threshold: Annotated[float, Field(ge=0.0)] = 0.015
+    nms_radius: NonNegativeInt = 4
+    border: NonNegativeInt = 4
+    max_keypoints: PositiveInt | None = None
+    device: str = "cpu"
+
+
+@METHODS.register("superpoint", settings=SuperPointSettings)
 class SuperPoint:
     """SuperPoint with user-supplied weights.
 

@@ -1,4 +1,5 @@
-"""Registration: keypoint extraction, soft matching, weighted DLT, weighted RANSAC, pipelines.
+"""Registration: keypoint extraction, soft matching, weighted DLT, weighted RANSAC, and the
+pipelines (classical, weighted; the differentiable one of training) behind one interface.
 
 Shapes are batch-first, points are (x, y) pixels with integer coordinates at pixel centres (see
 ``xspec.model.network``); homographies map source pixels to target pixels.
@@ -6,8 +7,15 @@ Shapes are batch-first, points are (x, y) pixels with integer coordinates at pix
 
 from xspec.registration.estimate import inlier_score, transform_points, weighted_dlt
 from xspec.registration.extract import Keypoints, extract_keypoints, soft_argmax_windows
+from xspec.registration.interface import (
+    PIPELINES,
+    Estimate,
+    RegistrationPipeline,
+    build_pipeline,
+    build_pipelines,
+)
 from xspec.registration.match import Matches, soft_match, zncc, zncc_pairs
-from xspec.registration.pipelines import DifferentiablePipeline, Estimate, WeightedPipeline
+from xspec.registration.pipelines import BatchEstimate, DifferentiablePipeline, WeightedPipeline
 from xspec.registration.ransac import (
     RansacResult,
     ransac_iterations,
@@ -17,12 +25,17 @@ from xspec.registration.ransac import (
 )
 
 __all__ = [
+    "PIPELINES",
+    "BatchEstimate",
     "DifferentiablePipeline",
     "Estimate",
     "Keypoints",
     "Matches",
     "RansacResult",
+    "RegistrationPipeline",
     "WeightedPipeline",
+    "build_pipeline",
+    "build_pipelines",
     "extract_keypoints",
     "inlier_score",
     "ransac_iterations",

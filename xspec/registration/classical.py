@@ -16,6 +16,10 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from xspec.methods.base import Features
+from xspec.params import RansacParams
+from xspec.registration.interface import PIPELINES, Estimate
+
 MIN_MATCHES = 4  # a homography has 8 degrees of freedom: four point correspondences
 
 
@@ -181,3 +185,34 @@ def classical_register(
         return _failure("degenerate homography", matches, distances)
     inliers = mask.reshape(-1).astype(bool)
     return ClassicalResult(H / H[2, 2], True, "", matches, distances, inliers)
+
+
+@PIPELINES.register("classical", settings=RansacParams, needs_dense=False)
+class Classical:
+    """The classical pipeline (every method): :func:`classical_register` with ``settings``.
+
+    Args:
+        settings: ``evaluate.classical`` (RANSAC threshold, confidence, iterations, seed).
+    """
+
+    def __init__(self, settings: RansacParams | None = None) -> None:
+        self.settings = settings or RansacParams()
+
+    def __call__(self, source: Features, target: Features, image_size: tuple[int, int]) -> Estimate:
+        """Discrete features of both images -> :class:`Estimate` with matches and distances."""
+        r = self.settings
+        result = classical_register(
+            source.keypoints, source.descriptors, target.keypoints, target.descriptors,
+            source.binary, r.threshold, r.confidence, r.max_iters, r.seed,
+        )  # fmt: skip
+        kp_s = np.asarray(source.keypoints).reshape(-1, 2)
+        kp_t = np.asarray(target.keypoints).reshape(-1, 2)
+        return Estimate(
+            homography=result.homography,
+            reason=result.reason,
+            src_points=kp_s[result.matches[:, 0]],
+            dst_points=kp_t[result.matches[:, 1]],
+            inliers=result.inliers,
+            matches=result.matches,
+            distances=result.distances,
+        )

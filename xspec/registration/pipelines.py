@@ -1,7 +1,7 @@
 """Registration pipelines on the dense outputs of a learned feature network.
 
 Both take the network's output dicts {"logits": (B, 65, Hc, Wc), "descriptors": (B, D, Hc, Wc)}
-of a source and a target image and return an :class:`Estimate`. They share keypoint extraction
+of a source and a target image and return an :class:`BatchEstimate`. They share keypoint extraction
 and soft matching (:func:`extract_and_match`) and differ in outlier rejection:
 
 - :class:`DifferentiablePipeline` (training) scores matches with the soft inlier score s_I of
@@ -27,7 +27,7 @@ from xspec.registration.ransac import weighted_ransac_batch
 
 
 @dataclass
-class Estimate:
+class BatchEstimate:
     """Registration of a batch of B pairs with N matches each.
 
     Attributes:
@@ -112,7 +112,7 @@ class DifferentiablePipeline:
         tgt_out: dict[str, Tensor],
         image_size: tuple[int, int],
         gt_homography: Tensor,
-    ) -> Estimate:
+    ) -> BatchEstimate:
         """Differentiable estimate of the (B, 3, 3) source -> target homography."""
         src, matches = extract_and_match(
             src_out, tgt_out, image_size, self.temperature, self.window
@@ -122,7 +122,7 @@ class DifferentiablePipeline:
         s_i = inlier_score(err, self.inlier_threshold, self.inlier_sharpness)
         weights = src.scores * matches.scores * matches.match_scores * s_i
         homography, ok = weighted_dlt(src.points, matches.points, weights)
-        return Estimate(
+        return BatchEstimate(
             homography, ok, src.points, matches.points, weights, matches.match_scores, s_i
         )
 
@@ -167,7 +167,7 @@ class WeightedPipeline:
         src_out: dict[str, Tensor],
         tgt_out: dict[str, Tensor],
         image_size: tuple[int, int],
-    ) -> Estimate:
+    ) -> BatchEstimate:
         """Estimate of the (B, 3, 3) source -> target homography, without ground truth."""
         src, matches = extract_and_match(
             src_out, tgt_out, image_size, self.temperature, self.window
@@ -189,6 +189,6 @@ class WeightedPipeline:
         ok = ok & ransac_ok
         eye = torch.eye(3, dtype=homography.dtype, device=homography.device)
         homography = torch.where(ok[:, None, None], homography, eye)
-        return Estimate(
+        return BatchEstimate(
             homography, ok, src.points, matches.points, weights, matches.match_scores, s_i
         )

@@ -1,0 +1,145 @@
+"""Scoring: per-pair metrics from the exported predictions (``evaluate.thresholds``).
+
+Reads what :mod:`xspec.evaluation.predict` wrote and writes the per-pair rows that are the only
+stored truth of the evaluation; every aggregate over them (success rates, mean feature metrics,
+mAP) is defined once, in SQL (``reports/sql/``).
+
+- ``registration``: one row per pair and pipeline: ACE (+inf for a failure), matches, inliers,
+  reason, seconds, the ground-truth and estimated homographies.
+- ``features``: one row per pair of a method with discrete matches (the classical pipeline):
+  N_K, repeatability, matching score, MMA.
+- ``matches``: one row per discrete match: descriptor distance and correctness.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from xspec.evaluation.feature_metrics import (
+    correct_matches,
+    matching_score,
+    mean_matching_accuracy,
+    repeatability,
+    shared_view,
+)
+from xspec.evaluation.metrics import mean_corner_error
+from xspec.evaluation.predict import PairPrediction, read_header, read_predictions
+from xspec.params import EvalThresholds
+
+REGISTRATION_COLUMNS = [
+    "method", "pipeline", "pair", "flight", "ace", "n_matches", "n_inliers", "failed", "reason",
+    "seconds_features", "seconds_registration",
+    *(f"h_gt_{i}" for i in range(9)), *(f"h_est_{i}" for i in range(9)),
+]  # fmt: skip
+FEATURE_COLUMNS = [
+    "method", "pair", "flight", "n_keypoints", "repeatability", "matching_score", "mma",
+]  # fmt: skip
+MATCH_COLUMNS = ["method", "pair", "distance", "correct"]
+STATUS = "method.json"
+
+
+@dataclass
+class Rows:
+    """Per-pair results of one method: registration, feature and match rows."""
+
+    registration: list[dict] = field(default_factory=list)
+    features: list[dict] = field(default_factory=list)
+    matches: list[dict] = field(default_factory=list)
+
+
+def pair_ace(estimate: np.ndarray | None, truth: np.ndarray, size: tuple[int, int]) -> float:
+    """ACE of a (3, 3) estimate against the (3, 3) truth in pixels; +inf for a failure."""
+    if estimate is None:
+        return math.inf
+    ace = mean_corner_error(torch.from_numpy(estimate)[None], torch.from_numpy(truth)[None], size)
+    return float(ace[0])
+
+
+def score_pair(method: str, p: PairPrediction, thresholds: EvalThresholds, rows: Rows) -> None:
+    """Append the rows of one predicted pair to ``rows``."""
+    for pipeline, est in p.estimates.items():
+        ace = pair_ace(est.homography, p.homography_gt, p.size)
+        failed = not math.isfinite(ace)
+        h_est = np.full(9, np.nan) if est.homography is None else est.homography.reshape(9)
+        rows.registration.append(
+            {
+                "method": method, "pipeline": pipeline, "pair": p.key, "flight": p.flight,
+                "ace": ace, "n_matches": est.n_matches, "n_inliers": est.n_inliers,
+                "failed": failed,
+                "reason": est.reason or ("non-finite estimate" if failed else ""),
+                "seconds_features": p.seconds_features,
+                "seconds_registration": p.seconds[pipeline],
+                **{f"h_gt_{i}": float(v) for i, v in enumerate(p.homography_gt.reshape(9))},
+                **{f"h_est_{i}": float(v) for i, v in enumerate(h_est)},
+            }
+        )  # fmt: skip
+        if est.matches is not None and pipeline not in p.raised and p.source is not None:
+            _score_features(method, p, est.matches, est.distances, thresholds, rows)
+
+
+def _score_features(
+    method: str,
+    p: PairPrediction,
+    matches: np.ndarray,
+    distances: np.ndarray,
+    thresholds: EvalThresholds,
+    rows: Rows,
+) -> None:
+    kp_s, kp_t, h = p.source.keypoints, p.target.keypoints, p.homography_gt
+    correct = correct_matches(kp_s, kp_t, matches, h, thresholds.correct_px)
+    inside_s, inside_t = shared_view(kp_s, kp_t, h, p.size)
+    rows.features.append(
+        {
+            "method": method, "pair": p.key, "flight": p.flight,
+            "n_keypoints": (len(kp_s) + len(kp_t)) / 2,
+            "repeatability": repeatability(kp_s, kp_t, h, p.size, thresholds.repeatability_px),
+            "matching_score": matching_score(correct, int(inside_s.sum()), int(inside_t.sum())),
+            "mma": mean_matching_accuracy(correct),
+        }
+    )  # fmt: skip
+    rows.matches.extend(
+        {"method": method, "pair": p.key, "distance": float(d), "correct": bool(c)}
+        for d, c in zip(distances, correct, strict=True)
+    )
+
+
+def score(method: str, predictions: Iterable[PairPrediction], thresholds: EvalThresholds) -> Rows:
+    """The rows of every predicted pair of one method."""
+    rows = Rows()
+    for p in predictions:
+        score_pair(method, p, thresholds, rows)
+    return rows
+
+
+def _write_csv(path: Path, columns: list[str], rows: list[dict]) -> None:
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, columns)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
+def write_rows(rows: Rows, out_dir: str | Path, not_run: str = "") -> None:
+    """``registration.csv``, ``features.csv``, ``matches.csv`` and ``method.json`` (whether the
+    method ran) in ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    _write_csv(out_dir / "registration.csv", REGISTRATION_COLUMNS, rows.registration)
+    _write_csv(out_dir / "features.csv", FEATURE_COLUMNS, rows.features)
+    _write_csv(out_dir / "matches.csv", MATCH_COLUMNS, rows.matches)
+    (out_dir / STATUS).write_text(json.dumps({"not_run": not_run or None}) + "\n")
+
+
+def score_file(predictions: str | Path, thresholds: EvalThresholds, out_dir: str | Path) -> Rows:
+    """Score one method's predictions file and write its rows to ``out_dir``."""
+    header = read_header(predictions)
+    rows = score(header.method, read_predictions(predictions), thresholds)
+    write_rows(rows, out_dir, header.not_run)
+    return rows

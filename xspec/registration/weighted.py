@@ -1,0 +1,49 @@
+"""The weighted pipeline at test time, on a learned method's dense maps.
+
+Soft-argmax keypoints and soft matching as in training, then RANSAC whose minimal samples are
+drawn in proportion to s_K s_K s_M, and the weighted DLT of its inliers
+(:class:`xspec.registration.pipelines.WeightedPipeline`, batched in torch), behind the
+registration-pipeline interface.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from xspec.methods.base import Features
+from xspec.params import WeightedEvalParams
+from xspec.registration.interface import PIPELINES, Estimate
+from xspec.registration.pipelines import WeightedPipeline
+
+FAILED = "weighted RANSAC or DLT failed"
+
+
+@PIPELINES.register("weighted", settings=WeightedEvalParams, needs_dense=True)
+class Weighted:
+    """Weighted RANSAC and DLT on ``Features.dense``.
+
+    Args:
+        settings: ``evaluate.weighted`` (temperature, window, RANSAC).
+    """
+
+    def __init__(self, settings: WeightedEvalParams | None = None) -> None:
+        self.settings = settings = settings or WeightedEvalParams()
+        r = settings.ransac
+        self.core = WeightedPipeline(
+            settings.temperature, r.threshold, r.confidence, r.max_iters, settings.window, r.seed
+        )
+
+    def __call__(self, source: Features, target: Features, image_size: tuple[int, int]) -> Estimate:
+        """Dense maps of both images -> :class:`Estimate` over every soft match."""
+        if source.dense is None or target.dense is None:
+            raise ValueError("the weighted pipeline needs a learned method's dense maps")
+        est = self.core(source.dense, target.dense, image_size)
+        ok = bool(est.ok[0])
+        return Estimate(
+            homography=est.homography[0].double().cpu().numpy() if ok else None,
+            reason="" if ok else FAILED,
+            src_points=est.src_points[0].cpu().numpy(),
+            dst_points=est.dst_points[0].cpu().numpy(),
+            inliers=est.inliers[0].cpu().numpy() > 0.5,
+            weights=est.weights[0].cpu().numpy().astype(np.float32),
+        )
