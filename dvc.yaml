@@ -5,7 +5,7 @@ stages:
     cmd: python stages/synthesize.py --params params.yaml --out data/synthetic
     deps:
       - stages/synthesize.py
-      - xspec/data/synthetic.py
+      - xspec/data/synthetic
       - xspec/data/generate.py
       - xspec/data/hdf5.py
       - xspec/params.py
