@@ -5,7 +5,6 @@ import numpy as np
 import pytest
 import torch
 
-from xspec.data.calibrate import random_homography
 from xspec.data.homography import warp_points
 from xspec.data.synthetic import FlightConditions, render_pair
 from xspec.evaluation.metrics import mean_corner_error
@@ -17,6 +16,18 @@ from xspec.registration.classical import (
 
 HEIGHT, WIDTH = 256, 320
 FLIGHT = FlightConditions("t", 12.0, "test", 1)
+
+
+def random_homography(rng: np.random.Generator, height: int, width: int) -> np.ndarray:
+    """A mild random homography (3, 3) float64: corners moved by up to 8 % of the image size,
+    then rotated by up to +-20 degrees and scaled by [0.85, 1.15] about the centre."""
+    src = np.array([[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1]], np.float64)
+    centre = np.array([(width - 1) / 2, (height - 1) / 2])
+    jitter = rng.uniform(-0.08, 0.08, size=(4, 2)) * np.array([width, height])
+    angle, scale = np.deg2rad(rng.uniform(-20.0, 20.0)), rng.uniform(0.85, 1.15)
+    rot = scale * np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    dst = (src + jitter - centre) @ rot.T + centre
+    return cv2.getPerspectiveTransform(src.astype(np.float32), dst.astype(np.float32))
 
 
 def _uint8(image: np.ndarray) -> np.ndarray:
