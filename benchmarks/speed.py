@@ -167,9 +167,10 @@ def agreement(params_path: str, checkpoint: str, pairs: int) -> None:
 
 def finetune_step(params_path: str, repeats: int, width: float) -> None:
     from xspec.data.split import read_split
+    from xspec.geometry import transform_points
     from xspec.model.network import logits_to_heatmap
     from xspec.params import load_params
-    from xspec.registration.estimate import inlier_score, transform_points, weighted_dlt
+    from xspec.registration.estimate import inlier_score, weighted_dlt
     from xspec.registration.extract import extract_keypoints
     from xspec.registration.match import soft_match
     from xspec.training.finetune import FinetuneLoss, _halves

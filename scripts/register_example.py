@@ -28,7 +28,7 @@ import torch
 from xspec.cli import main as xspec
 from xspec.data.split import read_split
 from xspec.evaluation.evaluate import protocol_pairs
-from xspec.evaluation.metrics import mean_corner_error
+from xspec.geometry import mean_corner_error
 from xspec.methods.base import to_uint8
 from xspec.params import load_params
 

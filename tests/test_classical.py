@@ -8,7 +8,7 @@ import torch
 from xspec.data.calibrate import random_homography
 from xspec.data.homography import warp_points
 from xspec.data.synthetic import FlightConditions, render_pair
-from xspec.evaluation.metrics import mean_corner_error
+from xspec.geometry import mean_corner_error
 from xspec.registration.classical import (
     ClassicalResult,
     classical_register,

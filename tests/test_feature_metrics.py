@@ -4,7 +4,6 @@ import math
 
 import numpy as np
 import pytest
-import torch
 
 from xspec.evaluation.feature_metrics import (
     average_precision,
@@ -16,7 +15,6 @@ from xspec.evaluation.feature_metrics import (
     shared_view,
     success_rates,
 )
-from xspec.evaluation.metrics import mean_corner_error
 
 SIZE = (100, 120)  # (H, W)
 
@@ -29,37 +27,6 @@ def _grid(n: int = 4) -> np.ndarray:
     """(n * n, 2) well-spread points inside SIZE."""
     xs, ys = np.meshgrid(np.linspace(20, 100, n), np.linspace(20, 80, n))
     return np.stack([xs.ravel(), ys.ravel()], -1)
-
-
-class TestMeanCornerError:
-    truth = torch.tensor([[[1.02, 0.05, 7.0], [-0.03, 0.98, -4.0], [1e-4, -2e-4, 1.0]]])
-
-    def test_truth_is_zero(self):
-        ace = mean_corner_error(self.truth, self.truth, (512, 640))
-        assert ace.item() == pytest.approx(0.0, abs=1e-9)
-
-    def test_translation_in_target(self):
-        # H_est = T H_true, T a (3, 4) px shift of the target. ACE pulls the corners back into
-        # the source (H_true^-1 T^-1 H_true c), so the error is exactly |t| = 5 px when the
-        # truth is an isometry (rotation + translation).
-        angle = 0.3
-        c, s = math.cos(angle), math.sin(angle)
-        rigid = torch.tensor([[[c, -s, 12.0], [s, c, -7.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
-        shift = torch.tensor(_translation(3.0, 4.0))[None]
-        ace = mean_corner_error(shift @ rigid, rigid, (512, 640))
-        assert ace.item() == pytest.approx(5.0, abs=1e-9)
-
-    def test_translation_in_source(self):
-        # H_est = H_true T: H_est^-1 H_true = T^-1, 5 px at every corner for any truth.
-        shift = torch.tensor(_translation(3.0, 4.0))[None]
-        truth = self.truth.double()
-        ace = mean_corner_error(truth @ shift, truth, (512, 640))
-        assert ace.item() == pytest.approx(5.0, abs=1e-9)
-
-    def test_failure_is_inf(self):
-        ok = torch.tensor([False])
-        ace = mean_corner_error(self.truth, self.truth, (512, 640), ok)
-        assert math.isinf(ace.item())
 
 
 class TestSharedView:

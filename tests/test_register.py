@@ -12,7 +12,7 @@ import torch
 
 from xspec.cli import main
 from xspec.errors import UserError
-from xspec.evaluation.metrics import mean_corner_error
+from xspec.geometry import mean_corner_error
 from xspec.register import crop_to_cells, implausibility, read_image
 
 from .conftest import ROOT

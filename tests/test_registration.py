@@ -8,6 +8,7 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from xspec.geometry import mean_corner_error, transform_points
 from xspec.model.network import CELL, DUSTBIN, image_to_cells
 from xspec.registration import (
     DifferentiablePipeline,
@@ -20,7 +21,6 @@ from xspec.registration import (
     sample_minimal_sets,
     soft_argmax_windows,
     soft_match,
-    transform_points,
     weighted_dlt,
     weighted_ransac,
     zncc,
@@ -38,15 +38,6 @@ DOUBLE = torch.float64
 
 def _homography(dtype: torch.dtype = DOUBLE) -> torch.Tensor:
     return torch.tensor([[1.05, 0.08, 4.0], [-0.06, 0.97, 3.0], [2e-4, -3e-4, 1.0]], dtype=dtype)
-
-
-def _ace(h_est: torch.Tensor, h_gt: torch.Tensor, size: tuple[int, int]) -> torch.Tensor:
-    """(B, 3, 3) -> (B,) mean corner error ||c - H_est^-1 H_gt c|| in pixels."""
-    height, width = size
-    corners = h_gt.new_tensor([[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1]])
-    corners = corners.expand(h_gt.shape[0], 4, 2)
-    back = transform_points(torch.linalg.inv(h_est.to(h_gt)) @ h_gt, corners)
-    return (back - corners).norm(dim=-1).mean(dim=-1)
 
 
 def _spike_logits(points: torch.Tensor, size: tuple[int, int], high: float = 30.0) -> torch.Tensor:
@@ -248,7 +239,7 @@ class TestWeightedDlt:
                 for s, d in zip(src, dst, strict=True)
             ]
         )
-        assert (_ace(est, ref, (240, 320)) < 0.1).all()
+        assert (mean_corner_error(est, ref, (240, 320)) < 0.1).all()
 
     def test_four_points(self) -> None:
         _, src, dst = _correspondences(n=4)
@@ -390,7 +381,7 @@ class TestWeightedRansac:
         assert ok and 0 < iterations < 2000
         assert inliers.shape == (100,) and inliers.dtype == torch.bool
         assert (inliers == is_inlier).float().mean() > 0.95
-        assert _ace(est[None], h[None], (240, 320)).item() < 1.0
+        assert mean_corner_error(est[None], h[None], (240, 320)).item() < 1.0
 
     def test_deterministic_for_a_seed(self) -> None:
         _, src, dst, _ = _ransac_problem()
@@ -441,7 +432,7 @@ class TestWeightedRansac:
         )
         assert result.ok
         assert (result.inliers == is_inlier).float().mean() > 0.97
-        assert _ace(result.homography[None], h[None], (240, 320)).item() < 1.0
+        assert mean_corner_error(result.homography[None], h[None], (240, 320)).item() < 1.0
 
     def test_too_few_weighted_matches_fail(self) -> None:
         _, src, dst, _ = _ransac_problem(n=10)
@@ -541,7 +532,7 @@ class TestPipelines:
         for t in (est.weights, est.match_scores, est.inliers):
             assert t.shape == (1, n)
         assert est.src_points.shape == est.dst_points.shape == (1, n, 2)
-        assert _ace(est.homography, h, self.size).item() < 1.0
+        assert mean_corner_error(est.homography, h, self.size).item() < 1.0
 
     def test_differentiable_gradients(self) -> None:
         src_out, tgt_out, h = _synthetic_pair(self.size)
@@ -569,7 +560,7 @@ class TestPipelines:
         assert est.ok.all()
         assert set(est.inliers.unique().tolist()) <= {0.0, 1.0}
         assert est.inliers.sum() >= 12
-        assert _ace(est.homography, h, self.size).item() < 1.0
+        assert mean_corner_error(est.homography, h, self.size).item() < 1.0
 
     def test_size_mismatch(self) -> None:
         src_out, tgt_out, h = _synthetic_pair(self.size)

@@ -3,16 +3,9 @@ from __future__ import annotations
 import pytest
 import torch
 
-from xspec.registration import transform_points, weighted_dlt
-from xspec.training.losses import (
-    corner_loss,
-    frobenius_loss,
-    normalize_homography,
-    normalize_points,
-    safe_inverse,
-    transfer_loss,
-    welsch,
-)
+from xspec.geometry import transform_points
+from xspec.registration import weighted_dlt
+from xspec.training.losses import corner_loss, frobenius_loss, transfer_loss, welsch
 
 DOUBLE = torch.float64
 SIZE = (240, 320)
@@ -50,34 +43,6 @@ class TestWelsch:
     def test_gradcheck(self) -> None:
         x = torch.randn(8, dtype=DOUBLE, requires_grad=True)
         assert torch.autograd.gradcheck(welsch, (x,))
-
-
-class TestNormalisation:
-    def test_points(self) -> None:
-        p = torch.tensor([[-0.5, -0.5], [319.5, 239.5], [159.5, 119.5]])
-        assert torch.allclose(
-            normalize_points(p, SIZE), torch.tensor([[-1.0, -1], [1, 1], [0, 0]]), atol=1e-6
-        )
-
-    def test_homography_commutes_with_points(self) -> None:
-        h = _homography()
-        points = torch.rand(3, 10, 2, dtype=DOUBLE) * 300
-        lhs = transform_points(normalize_homography(h, SIZE), normalize_points(points, SIZE))
-        rhs = normalize_points(transform_points(h, points), SIZE)
-        assert torch.allclose(lhs, rhs)
-
-    def test_scale_free(self) -> None:
-        h = _homography()
-        a, b = normalize_homography(h, SIZE), normalize_homography(-3.0 * h, SIZE)
-        assert torch.allclose(a, b) and torch.allclose(a[:, 2, 2], torch.ones(3, dtype=DOUBLE))
-
-    def test_safe_inverse(self) -> None:
-        h = _homography()
-        assert torch.allclose(safe_inverse(h), torch.linalg.inv(h))
-        singular = torch.zeros(2, 3, 3, dtype=DOUBLE, requires_grad=True)
-        out = safe_inverse(singular)
-        out.sum().backward()
-        assert out.isfinite().all() and singular.grad.isfinite().all()
 
 
 class TestHomographyLosses:

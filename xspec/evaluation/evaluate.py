@@ -36,7 +36,7 @@ from xspec.evaluation.feature_metrics import (
     shared_view,
     success_rates,
 )
-from xspec.evaluation.metrics import mean_corner_error
+from xspec.geometry import mean_corner_error
 from xspec.methods import FeatureMethod, Features
 from xspec.params import EvaluateParams
 from xspec.registration.classical import classical_register

@@ -1,4 +1,5 @@
-"""Metrics of detections, matches and registrations.
+"""Detection metrics: window maxima, NMS peaks, the label recall of training. (The registration
+error, ACE, is ``xspec.geometry.mean_corner_error``.)
 
 Shapes: B batch, H x W pixels, Hc x Wc cells of 8x8 pixels.
 """
@@ -72,32 +73,3 @@ def label_recall(heatmap: Tensor, labels: Tensor, radius: float = 3.0, nms: int 
             hits += int((nearest <= radius).sum())
         total += len(points)
     return hits / total if total else 0.0
-
-
-def image_corners(image_size: tuple[int, int]) -> Tensor:
-    """(4, 2) (x, y) centres of the four corner pixels of an (H, W) image."""
-    h, w = image_size
-    return torch.tensor([[0.0, 0.0], [w - 1.0, 0.0], [w - 1.0, h - 1.0], [0.0, h - 1.0]])
-
-
-def mean_corner_error(
-    estimate: Tensor, truth: Tensor, image_size: tuple[int, int], ok: Tensor | None = None
-) -> Tensor:
-    """ACE: mean over the four image corners c of ||c - H_est^-1 H_true c|| in pixels.
-
-    Args:
-        estimate, truth: (B, 3, 3) source -> target homographies.
-        ok: (B,) bool; a failed estimate scores +inf (a recorded failure, never dropped).
-    Returns:
-        (B,) float64.
-    """
-    est, gt = estimate.double(), truth.double()
-    corners = image_corners(image_size).to(est)
-    homogeneous = torch.cat([corners, torch.ones_like(corners[:, :1])], -1)  # (4, 3)
-    round_trip = torch.linalg.solve(est, gt @ homogeneous.T)  # (B, 3, 4)
-    back = round_trip[:, :2] / round_trip[:, 2:]
-    err = (back.transpose(1, 2) - corners).norm(dim=-1).mean(-1)
-    bad = ~torch.isfinite(err)
-    if ok is not None:
-        bad = bad | ~ok.to(torch.bool)
-    return torch.where(bad, torch.full_like(err, torch.inf), err)

@@ -4,7 +4,7 @@ Shapes are batch-first, points are (x, y) pixels with integer coordinates at pix
 ``xspec.model.network``); homographies map source pixels to target pixels.
 """
 
-from xspec.registration.estimate import inlier_score, transform_points, weighted_dlt
+from xspec.registration.estimate import inlier_score, weighted_dlt
 from xspec.registration.extract import Keypoints, extract_keypoints, soft_argmax_windows
 from xspec.registration.match import Matches, soft_match, zncc, zncc_pairs
 from xspec.registration.pipelines import DifferentiablePipeline, Estimate, WeightedPipeline
@@ -29,7 +29,6 @@ __all__ = [
     "sample_minimal_sets",
     "soft_argmax_windows",
     "soft_match",
-    "transform_points",
     "weighted_dlt",
     "weighted_ransac",
     "weighted_ransac_batch",

@@ -10,7 +10,9 @@ eigenvalues (symmetric point sets) cannot produce 0 / 0. Degenerate systems (too
 fewer than four effective points, collinear or coincident points: a second eigenvalue near zero)
 are detected before solving and replaced by a fixed well-conditioned system; degenerate
 solutions (singular, e.g. for collinear destination points) are detected after. Either way the
-homography is the identity, ``ok`` is False, and no NaN or inf reaches any gradient.
+homography is the identity, ``ok`` is False, and no NaN or inf reaches any gradient. (Hence
+not kornia's ``find_homography_dlt``, which marks degenerate systems with NaN rather than a flag
+and a finite fallback, and has no gap-guarded backward.) Applying homographies: xspec.geometry.
 """
 
 from __future__ import annotations
@@ -36,19 +38,6 @@ def inlier_score(err: Tensor, a: float = 50.0, b: float = 5.0) -> Tensor:
         (*) in (0, 1): about 1 - exp(-b) at 0 error, 1/2 at ``a``, towards 0 beyond.
     """
     return torch.sigmoid(-b * (err / a - 1.0))
-
-
-def transform_points(homography: Tensor, points: Tensor, eps: float = 1e-12) -> Tensor:
-    """Apply homographies to points: (B, 3, 3), (B, N, 2) -> (B, N, 2).
-
-    Points mapped to (or near) infinity get their homogeneous w clamped to +-eps, so the result
-    and its gradient stay finite.
-    """
-    ones = torch.ones_like(points[..., :1])
-    mapped = torch.cat([points, ones], dim=-1) @ homography.transpose(-1, -2)
-    w = mapped[..., 2:]
-    w = torch.where(w.abs() < eps, torch.where(w < 0, -eps, eps), w)
-    return mapped[..., :2] / w
 
 
 class _SmallestEigenvector(torch.autograd.Function):

@@ -19,8 +19,9 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
+from xspec.geometry import transform_points
 from xspec.model.network import logits_to_heatmap
-from xspec.registration.estimate import inlier_score, transform_points, weighted_dlt
+from xspec.registration.estimate import inlier_score, weighted_dlt
 from xspec.registration.extract import Keypoints, extract_keypoints
 from xspec.registration.match import Matches, soft_match
 from xspec.registration.ransac import weighted_ransac_batch

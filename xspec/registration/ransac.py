@@ -17,6 +17,7 @@ from typing import NamedTuple
 import torch
 from torch import Tensor
 
+from xspec.geometry import transform_points
 from xspec.registration.estimate import weighted_dlt
 
 SAMPLE_SIZE = 4
@@ -185,15 +186,10 @@ def reprojection_errors(homographies: Tensor, src: Tensor, dst: Tensor) -> Tenso
 
 def squared_errors(homographies: Tensor, src: Tensor, dst: Tensor) -> Tensor:
     """(K, 3, 3), (N, 2), (N, 2) -> (K, N) squared transfer errors (inf where undefined):
-    one (3K, 3) x (3, N) product, then a few in-place passes."""
-    k = homographies.shape[0]
-    ones = torch.ones_like(src[:, :1])
-    mapped = homographies.to(src.dtype).reshape(3 * k, 3) @ torch.cat([src, ones], 1).T
-    mapped = mapped.reshape(k, 3, -1)
-    w = mapped[:, 2]
-    du = mapped[:, 0].div_(w).sub_(dst[:, 0])
-    dv = mapped[:, 1].div_(w).sub_(dst[:, 1])
-    return du.square_().add_(dv.square_()).nan_to_num_(nan=torch.inf)
+    the points shared by all hypotheses (one product), exact division, then in-place passes."""
+    mapped = transform_points(homographies.to(src.dtype), src, eps=0.0)  # (K, N, 2)
+    diff = mapped.sub_(dst).square_()
+    return diff[..., 0].add_(diff[..., 1]).nan_to_num_(nan=torch.inf)
 
 
 def _score(

@@ -168,7 +168,7 @@ def matches_figure(
     last method has its smallest classical ACE.
     """
     from xspec.evaluation.feature_metrics import correct_matches
-    from xspec.evaluation.metrics import mean_corner_error
+    from xspec.geometry import mean_corner_error
     from xspec.registration.classical import classical_register
 
     params = json.loads(query(con, "SELECT params FROM runs").rows[0][0])

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from xspec.data.split import Split
-from xspec.evaluation.metrics import mean_corner_error
+from xspec.geometry import mean_corner_error
 from xspec.model.io import load_model
 from xspec.model.network import MultiPoint
 from xspec.params import Params

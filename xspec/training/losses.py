@@ -9,6 +9,15 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from xspec.geometry import (
+    apply_homography,
+    from_homogeneous,
+    normalize_homography,
+    normalize_points,
+    normalized_corners,
+    safe_inverse,
+    transform_points,
+)
 from xspec.model.network import DUSTBIN, cell_centers
 
 
@@ -61,14 +70,11 @@ def descriptor_correspondence(
     Returns:
         (B, Hc*Wc, Hc*Wc) bool, s_ij = ||H p_i - p_j|| <= threshold (row-major cells).
     """
-    centres = cell_centers(*shape).to(homography)  # (N, 2)
-    ones = torch.ones_like(centres[:, :1])
-    warped = torch.cat([centres, ones], -1) @ homography.transpose(1, 2)  # (B, N, 3)
-    # Points behind the camera (w <= 0) correspond to nothing.
-    w = warped[..., 2:]
-    in_front = w > 1e-8
-    warped = warped[..., :2] / torch.where(in_front, w, torch.ones_like(w))
-    dist = torch.cdist(warped, centres[None].expand_as(warped))
+    centres = cell_centers(*shape).to(homography).expand(len(homography), -1, -1)  # (B, N, 2)
+    mapped = apply_homography(homography, centres)  # (B, N, 3)
+    # Points behind the camera (w <= 0) correspond to nothing, wherever the division puts them.
+    in_front = mapped[..., 2:] > 1e-8
+    dist = torch.cdist(from_homogeneous(mapped, 1e-8), centres)
     return (dist <= threshold) & in_front
 
 
@@ -105,9 +111,9 @@ def descriptor_loss(
 
 
 # Task-based losses (fine-tuning). Homographies map source to target pixels; they are compared
-# in coordinates normalised to [-1, 1] under the pixel-centre convention, x_n = (2x + 1) / W - 1,
-# where the image's outer corners are (+-1, +-1). Normalised homographies are scaled so that
-# H_n[2, 2] = 1, so the losses do not depend on the scale of their inputs.
+# in coordinates normalised to [-1, 1] (xspec.geometry: x_n = (2x + 1) / W - 1, the image's outer
+# corners at (+-1, +-1)), scaled so that H_n[2, 2] = 1, so the losses do not depend on the scale
+# of their inputs. Points are warped with eps = 1e-8 in the rounding order of ``split=True``.
 
 
 def welsch(x: Tensor, c: float = 0.1) -> Tensor:
@@ -115,54 +121,9 @@ def welsch(x: Tensor, c: float = 0.1) -> Tensor:
     return 1.0 - torch.exp(-0.5 * (x / c).square())
 
 
-def _pixel_to_normalised(image_size: tuple[int, int], like: Tensor) -> Tensor:
-    """(3, 3) T with T (x, y, 1) = ((2x + 1) / W - 1, (2y + 1) / H - 1, 1)."""
-    height, width = image_size
-    return like.new_tensor(
-        [[2.0 / width, 0.0, 1.0 / width - 1.0], [0.0, 2.0 / height, 1.0 / height - 1.0], [0, 0, 1]]
-    )
-
-
-def _safe_divisor(x: Tensor, eps: float) -> Tensor:
-    """x with magnitudes below eps replaced by +-eps (the sign of x, + for 0)."""
-    return torch.where(x.abs() < eps, torch.where(x < 0, -eps, eps), x)
-
-
-def normalize_points(points: Tensor, image_size: tuple[int, int]) -> Tensor:
-    """(..., 2) (x, y) pixels of an (H, W) image -> (..., 2) in [-1, 1]: (2x + 1) / W - 1."""
-    height, width = image_size
-    scale = points.new_tensor([2.0 / width, 2.0 / height])
-    return points * scale + (scale / 2 - 1)
-
-
-def normalize_homography(homography: Tensor, image_size: tuple[int, int]) -> Tensor:
-    """Pixel homography (B, 3, 3) -> the same map in normalised coordinates, H_n = T H T^-1,
-    scaled so that H_n[2, 2] = 1 (where that entry is not ~0)."""
-    t = _pixel_to_normalised(image_size, homography)
-    h, w = image_size
-    t_inv = t.new_tensor([[w / 2.0, 0.0, (w - 1) / 2.0], [0.0, h / 2.0, (h - 1) / 2.0], [0, 0, 1]])
-    normalised = t @ homography @ t_inv
-    return normalised / _safe_divisor(normalised[:, 2:, 2:], 1e-8)
-
-
-def safe_inverse(matrix: Tensor, eps: float = 1e-8) -> Tensor:
-    """Inverse of (B, 3, 3) matrices as adjugate / determinant, the determinant kept at least
-    ``eps`` in magnitude: exact for invertible matrices, finite values and gradients for
-    singular ones."""
-    c0, c1, c2 = matrix.unbind(dim=-1)  # columns
-    rows = torch.stack(
-        [torch.linalg.cross(c1, c2), torch.linalg.cross(c2, c0), torch.linalg.cross(c0, c1)],
-        dim=-2,
-    )
-    det = (c0 * rows[..., 0, :]).sum(dim=-1)
-    return rows / _safe_divisor(det, eps)[..., None, None]
-
-
-def _warp(homography: Tensor, points: Tensor, eps: float = 1e-8) -> Tensor:
-    """(B, 3, 3), (B, N, 2) -> (B, N, 2), homogeneous w kept at least ``eps`` in magnitude."""
-    mapped = points @ homography[:, :2, :2].transpose(1, 2) + homography[:, None, :2, 2]
-    w = (points * homography[:, None, 2, :2]).sum(dim=-1, keepdim=True) + homography[:, None, 2:, 2]
-    return mapped / _safe_divisor(w, eps)
+def _warp(homography: Tensor, points: Tensor) -> Tensor:
+    """(B, 3, 3), (B, N, 2) -> (B, N, 2) normalised points, homogeneous w kept at least 1e-8."""
+    return transform_points(homography, points, 1e-8, split=True)
 
 
 def _batch_mean(per_pair: Tensor, mask: Tensor | None) -> Tensor:
@@ -202,8 +163,7 @@ def corner_loss(
         () the mean loss; 0 if no pair counts.
     """
     forward, inverse = _residual_homographies(h_est, h_gt, image_size)
-    corners = h_est.new_tensor([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
-    corners = corners.expand(h_est.shape[0], 4, 2)
+    corners = normalized_corners(h_est.dtype, h_est.device).expand(h_est.shape[0], 4, 2)
     errors = torch.stack([corners - _warp(forward, corners), corners - _warp(inverse, corners)], 1)
     return _batch_mean(welsch(errors, c).flatten(1).mean(dim=1), mask)
 
