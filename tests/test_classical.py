@@ -6,9 +6,8 @@ import pytest
 import torch
 
 from xspec.data.calibrate import random_homography
-from xspec.data.homography import warp_points
 from xspec.data.synthetic import FlightConditions, render_pair
-from xspec.geometry import mean_corner_error
+from xspec.geometry import mean_corner_error, transform_points_np
 from xspec.registration.classical import (
     ClassicalResult,
     classical_register,
@@ -76,7 +75,8 @@ class TestMutualNearestNeighbours:
         assert distances[0] == bits
         # both directions agree: each source and target index appears once
         assert len(np.unique(matches[:, 0])) == len(np.unique(matches[:, 1])) == len(matches)
-        error = np.linalg.norm(warp_points(H, kp_s[matches[:, 0]]) - kp_t[matches[:, 1]], axis=1)
+        warped = transform_points_np(H, kp_s[matches[:, 0]])
+        error = np.linalg.norm(warped - kp_t[matches[:, 1]], axis=1)
         assert np.mean(error < 3.0) > 0.3
 
     def test_empty(self):

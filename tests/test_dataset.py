@@ -10,7 +10,8 @@ from torch.utils.data import DataLoader
 from xspec.data.augment import PhotometricConfig
 from xspec.data.dataset import DUSTBIN, PairConfig, TrainingPairs, cell_labels
 from xspec.data.hdf5 import DatasetError, PairWriter, read_pair
-from xspec.data.homography import warp_image, warp_points
+from xspec.data.homography import warp_image
+from xspec.geometry import transform_points_np
 
 SHAPE = (64, 80)
 CROP = (32, 48)
@@ -154,7 +155,7 @@ class TestTrainingPairs:
                 # The grid puts at most one keypoint in a cell: the source labels are all of them.
                 source = decode(item["source_labels"].numpy()).astype(np.float64)
                 target = decode(item["target_labels"].numpy())
-                warped = warp_points(H, source)
+                warped = transform_points_np(H, source)
                 rounded = np.floor(warped + 0.5)
                 valid = item["target_valid"].numpy()
                 for p in target:

@@ -12,10 +12,9 @@ from xspec.data.homography import (
     points_inside,
     sample_homography,
     sample_patch,
-    to_pixels,
     warp_image,
-    warp_points,
 )
+from xspec.geometry import transform_points_np
 
 H_, W_ = 240, 320
 CORNERS = np.array([[-0.5, -0.5], [-0.5, H_ - 0.5], [W_ - 0.5, H_ - 0.5], [W_ - 0.5, -0.5]])
@@ -48,7 +47,7 @@ class TestSampleHomography:
         # The centred patch of the source fills the target.
         margin = (1 - r) / 2
         patch = np.array([[margin * W_, margin * H_], [(1 - margin) * W_, (1 - margin) * H_]])
-        np.testing.assert_allclose(warp_points(H, patch - 0.5), CORNERS[[0, 2]], atol=1e-9)
+        np.testing.assert_allclose(transform_points_np(H, patch - 0.5), CORNERS[[0, 2]], atol=1e-9)
 
     def test_invert_gives_inverse(self):
         cfg = HomographyConfig(invert=True)
@@ -73,7 +72,7 @@ class TestSampleHomography:
             assert H.dtype == np.float64 and H.shape == (3, 3)
             assert np.isfinite(H).all() and H[2, 2] == pytest.approx(1.0)
             assert np.linalg.cond(norm @ H @ np.linalg.inv(norm)) < 1e3
-            patch = warp_points(np.linalg.inv(H), CORNERS)
+            patch = transform_points_np(np.linalg.inv(H), CORNERS)
             # Convex, not reflected: the same turning sense as the image corners.
             assert (np.sign(turns(patch)) == np.sign(turns(CORNERS))).all()
             # Orientation preserved at the patch: Jacobian det(H) / w^3 > 0.
@@ -84,7 +83,7 @@ class TestSampleHomography:
         cfg = HomographyConfig(allow_artifacts=False)
         for seed in range(200):
             H = sample_homography(np.random.default_rng(seed), H_, W_, cfg)
-            patch = warp_points(np.linalg.inv(H), CORNERS)
+            patch = transform_points_np(np.linalg.inv(H), CORNERS)
             assert (patch >= -0.5 - 1e-6).all()
             assert (patch <= np.array([W_, H_]) - 0.5 + 1e-6).all()
         _, valid = warp_image(np.zeros((H_, W_)), H, (H_, W_))
@@ -97,7 +96,7 @@ class TestSampleHomography:
         for seed in range(200):
             H = sample_homography(np.random.default_rng(seed), H_, W_, cfg)
             np.testing.assert_allclose(np.diag(H)[:2], 1 / cfg.patch_ratio)
-            patch = warp_points(np.linalg.inv(H), CORNERS)
+            patch = transform_points_np(np.linalg.inv(H), CORNERS)
             assert (patch >= lo - 1e-6).all() and (patch <= hi + 1e-6).all()
 
     def test_patch_area_within_scaling_bounds(self):
@@ -107,7 +106,7 @@ class TestSampleHomography:
         ratios = []
         for seed in range(200):
             H = sample_homography(np.random.default_rng(seed), H_, W_, cfg)
-            ratios.append(area(warp_points(np.linalg.inv(H), CORNERS)) / (W_ * H_))
+            ratios.append(area(transform_points_np(np.linalg.inv(H), CORNERS)) / (W_ * H_))
         ratios = np.array(ratios)
         assert (ratios >= (r * (1 - a)) ** 2 - 1e-9).all()
         assert (ratios <= (r * (1 + a)) ** 2 + 1e-9).all()
@@ -144,33 +143,9 @@ class TestHomographyFromPoints:
         src = np.array([[0.0, 0.0], [0.0, 10.0], [12.0, 11.0], [9.0, -1.0]])
         dst = np.array([[1.0, 2.0], [0.5, 9.0], [14.0, 12.0], [10.0, 1.0]])
         H = homography_from_points(src, dst)
-        np.testing.assert_allclose(warp_points(H, src), dst, atol=1e-9)
+        np.testing.assert_allclose(transform_points_np(H, src), dst, atol=1e-9)
         cv = cv2.getPerspectiveTransform(src.astype(np.float32), dst.astype(np.float32))
         np.testing.assert_allclose(H, cv, rtol=1e-4, atol=1e-5)
-
-
-class TestToPixels:
-    def test_edges(self):
-        np.testing.assert_allclose(
-            to_pixels(np.array([[0.0, 0.0], [1.0, 1.0], [0.5, 0.5]]), 4, 6),
-            [[-0.5, -0.5], [5.5, 3.5], [2.5, 1.5]],
-        )
-
-
-class TestWarpPoints:
-    def test_translation(self):
-        out = warp_points(translation(3.0, -2.0), np.array([[1.0, 1.0], [0.0, 5.0]]))
-        np.testing.assert_allclose(out, [[4.0, -1.0], [3.0, 3.0]])
-
-    def test_matches_opencv_and_inverse(self):
-        H = sample_homography(np.random.default_rng(3), H_, W_)
-        pts = np.random.default_rng(0).uniform(0, 200, (50, 2))
-        cv = cv2.perspectiveTransform(pts[None], H)[0]
-        np.testing.assert_allclose(warp_points(H, pts), cv, atol=1e-9)
-        np.testing.assert_allclose(warp_points(np.linalg.inv(H), warp_points(H, pts)), pts)
-
-    def test_empty(self):
-        assert warp_points(np.eye(3), np.zeros((0, 2))).shape == (0, 2)
 
 
 class TestPointsInside:
@@ -227,10 +202,10 @@ class TestWarpImage:
             H = sample_homography(np.random.default_rng(seed), H_, W_)
             # A point well inside the target, mapped back to the source.
             target_xy = rng.uniform([40, 40], [W_ - 40, H_ - 40])
-            source_xy = warp_points(np.linalg.inv(H), target_xy[None])[0]
+            source_xy = transform_points_np(np.linalg.inv(H), target_xy[None])[0]
             # No reflection: a blob near the source border would get a mirrored twin.
             out, valid = warp_image(blob((H_, W_), source_xy), H, (H_, W_), border_reflect=False)
-            expected = warp_points(H, source_xy[None])[0]
+            expected = transform_points_np(H, source_xy[None])[0]
             assert np.linalg.norm(centroid(out) - expected) < 1.0
             assert valid[round(expected[1]), round(expected[0])]
 
@@ -238,6 +213,6 @@ class TestWarpImage:
         H = sample_homography(np.random.default_rng(5), H_, W_)
         _, valid = warp_image(np.zeros((H_, W_)), H, (H_, W_))
         ys, xs = np.mgrid[0:H_, 0:W_]
-        back = warp_points(np.linalg.inv(H), np.c_[xs.ravel(), ys.ravel()])
+        back = transform_points_np(np.linalg.inv(H), np.c_[xs.ravel(), ys.ravel()])
         np.testing.assert_array_equal(valid.ravel(), points_inside(back, (H_, W_)))
         assert 0 < valid.mean() <= 1

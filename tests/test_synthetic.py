@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from xspec.data.calibrate import mean_corner_error, measure_domain_gap, random_homography
+from xspec.data.calibrate import measure_domain_gap, random_homography
 from xspec.data.synthetic import (
     FlightConditions,
     RenderedPair,
@@ -142,13 +142,6 @@ class TestCalibrateHelpers:
             h = random_homography(rng, 512, 640)
             assert h.shape == (3, 3) and h.dtype == np.float64
             assert np.linalg.cond(h / h[2, 2]) < 1e5
-
-    def test_ace_known_answers(self) -> None:
-        h = random_homography(np.random.default_rng(1), 512, 640)
-        assert mean_corner_error(h, h, 512, 640) == pytest.approx(0.0, abs=1e-6)
-        shift = np.array([[1.0, 0.0, 3.0], [0.0, 1.0, 4.0], [0.0, 0.0, 1.0]])
-        assert mean_corner_error(shift, np.eye(3), 512, 640) == pytest.approx(5.0)
-        assert mean_corner_error(h, None, 512, 640) == float("inf")
 
     def test_measure_domain_gap_identity_case(self, pair: RenderedPair) -> None:
         big = render_pair(7, NOON, 256, 320)

@@ -32,6 +32,7 @@ import numpy as np
 
 from xspec.errors import UserError
 from xspec.evaluation.evaluate import weighted_pipeline
+from xspec.geometry import image_corners_np
 from xspec.methods import METHODS, FeatureMethod, Learned, get_method
 from xspec.model.network import CELL
 from xspec.params import EvaluateParams
@@ -237,7 +238,7 @@ def implausibility(homography: np.ndarray, source_shape: tuple[int, int]) -> str
     keep an area within a factor MAX_AREA_RATIO of the source's.
     """
     h, w = source_shape
-    corners = np.array([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]], np.float64)
+    corners = image_corners_np((h, w))
     homogeneous = np.c_[corners, np.ones(4)] @ np.asarray(homography, np.float64).T
     if not np.isfinite(homogeneous).all() or (homogeneous[:, 2] <= 0).any():
         return "it maps part of the thermal image through the horizon (to infinity)"

@@ -26,6 +26,7 @@ from xspec.data.generate import flights_from_params
 from xspec.data.hdf5 import iter_pairs
 from xspec.data.synthetic import iter_flight
 from xspec.errors import reports_user_errors
+from xspec.geometry import image_corners_np, mean_corner_error_np
 from xspec.params import SynthesizeParams, load_params
 
 ACE_THRESHOLD = 10.0
@@ -39,7 +40,7 @@ def random_homography(rng: np.random.Generator, height: int, width: int) -> np.n
     rotated by up to +-20 degrees and scaled by [0.85, 1.15] about the image centre. Draws are
     repeated until the target quad is convex and its area within [0.5, 2] of the image's.
     """
-    src = np.array([[0, 0], [width - 1, 0], [width - 1, height - 1], [0, height - 1]], np.float64)
+    src = image_corners_np((height, width))
     centre = np.array([(width - 1) / 2, (height - 1) / 2])
     for _ in range(100):
         jitter = rng.uniform(-0.12, 0.12, size=(4, 2)) * np.array([width, height])
@@ -65,25 +66,6 @@ def _is_convex(quad: np.ndarray) -> bool:
         - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
     )
     return bool(np.all(cross > 0) or np.all(cross < 0))
-
-
-def mean_corner_error(
-    h_true: np.ndarray, h_est: np.ndarray | None, height: int, width: int
-) -> float:
-    """ACE: mean over the 4 image corners c of ||c - H_est^-1 H_true c|| in pixels.
-
-    ``h_true``, ``h_est``: (3, 3); a missing or singular estimate gives inf.
-    """
-    if h_est is None or not np.all(np.isfinite(h_est)) or abs(np.linalg.det(h_est)) < 1e-12:
-        return float("inf")
-    corners = np.array(
-        [[0, 0, 1], [width - 1, 0, 1], [width - 1, height - 1, 1], [0, height - 1, 1]], np.float64
-    )
-    back = corners @ (np.linalg.inv(h_est) @ h_true).T
-    if np.any(np.abs(back[:, 2]) < 1e-12):
-        return float("inf")
-    back = back[:, :2] / back[:, 2:]
-    return float(np.linalg.norm(back - corners[:, :2], axis=1).mean())
 
 
 def _to_uint8(image: np.ndarray) -> np.ndarray:
@@ -130,7 +112,7 @@ def measure_domain_gap(pairs: Iterable[tuple[np.ndarray, np.ndarray]], seed: int
         )
         for case, source in (("visible-visible", optical), ("thermal-visible", thermal)):
             h_est, count = sift_register(source, warped)
-            ace[case].append(mean_corner_error(h_true, h_est, height, width))
+            ace[case].append(mean_corner_error_np(h_est, h_true, (height, width)))
             n_matches[case].append(count)
     result: dict = {"pairs": len(ace["visible-visible"])}
     for case in ace:

@@ -28,8 +28,8 @@ from xspec.data.homography import (
     points_inside,
     sample_homography,
     warp_image,
-    warp_points,
 )
+from xspec.geometry import transform_points_np
 
 CELL = 8
 DUSTBIN = CELL * CELL  # the "no keypoint" class of a cell
@@ -245,7 +245,7 @@ def make_pair(
     source = photometric_augment(images[src_spectrum], rng_src, config.photometric)
     target = photometric_augment(target, rng_tgt, config.photometric)
 
-    warped = warp_points(H, points)
+    warped = transform_points_np(H, points)
     keep = points_inside(warped, (h, w))
     px, py = round_pixels(warped[keep]).T
     keep[keep] = target_valid[py, px]

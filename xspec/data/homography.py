@@ -1,4 +1,5 @@
-"""Random homographies for training pairs, and warping points and images with them.
+"""Random homographies for training pairs, and warping images with them (points:
+``xspec.geometry``).
 
 Conventions: pixel coordinates (x, y) with integer values at pixel centres, as in OpenCV, so an
 image of shape (H, W) covers the area [-0.5, W - 0.5] x [-0.5, H - 0.5]. A homography ``H``
@@ -17,6 +18,8 @@ from statistics import NormalDist
 
 import cv2
 import numpy as np
+
+from xspec.geometry import transform_points_np, unit_to_pixels_np
 
 # Corners of the unit square, (x, y): top-left, bottom-left, bottom-right, top-right (the order
 # SuperPoint and MultiPoint perturb them in: indices 0, 1 form the left edge, 2, 3 the right).
@@ -195,18 +198,6 @@ def sample_patch(
     return patch
 
 
-def to_pixels(points: np.ndarray, height: int, width: int) -> np.ndarray:
-    """Normalised coordinates (0 and 1 at the image's outer edges) to pixel coordinates.
-
-    Args:
-        points: (N, 2) normalised (x / W, y / H).
-
-    Returns:
-        (N, 2) pixel (x, y): 0 maps to -0.5, 1 to W - 0.5 (H - 0.5 in y).
-    """
-    return points * np.array([width, height], dtype=np.float64) - 0.5
-
-
 def homography_from_points(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """The homography that maps four points exactly onto four others (direct solve, float64).
 
@@ -251,27 +242,11 @@ def sample_homography(
     Returns:
         (3, 3) float64 homography, source pixels to target pixels, ``H[2, 2] == 1``.
     """
-    patch = to_pixels(sample_patch(rng, config), height, width)
-    image = to_pixels(_UNIT_CORNERS, height, width)
+    patch = unit_to_pixels_np(sample_patch(rng, config), (height, width))
+    image = unit_to_pixels_np(_UNIT_CORNERS, (height, width))
     if config.invert:
         return homography_from_points(image, patch)
     return homography_from_points(patch, image)
-
-
-def warp_points(H: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply a homography to points.
-
-    Args:
-        H: (3, 3) homography.
-        points: (N, 2) pixel coordinates (x, y).
-
-    Returns:
-        (N, 2) float64 warped points; a point mapped to infinity comes back as inf or nan.
-    """
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
-    homogeneous = points @ H[:, :2].T + H[:, 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        return homogeneous[:, :2] / homogeneous[:, 2:]
 
 
 def points_inside(points: np.ndarray, shape: tuple[int, int], margin: float = 0.0) -> np.ndarray:
@@ -324,5 +299,6 @@ def warp_image(
     grid = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float64)
     inverse = np.linalg.inv(H)
     homogeneous_w = grid @ inverse[2, :2] + inverse[2, 2]
-    valid = points_inside(warp_points(inverse, grid), image.shape[:2]) & (homogeneous_w > 0)
+    inside = points_inside(transform_points_np(inverse, grid), image.shape[:2])
+    valid = inside & (homogeneous_w > 0)
     return warped, valid.reshape(h, w)

@@ -33,7 +33,8 @@ from collections.abc import Iterable, Sequence
 import numpy as np
 import torch
 
-from xspec.data.homography import points_inside, warp_points
+from xspec.data.homography import points_inside
+from xspec.geometry import transform_points_np
 
 SUCCESS_THRESHOLDS: tuple[float, ...] = (2.0, 5.0, 10.0, 25.0)
 
@@ -79,8 +80,8 @@ def shared_view(
     """
     kp_s, kp_t = _points(kp_s, "kp_s"), _points(kp_t, "kp_t")
     H = np.asarray(H, np.float64)
-    inside_s = points_inside(warp_points(H, kp_s), image_size)
-    inside_t = points_inside(warp_points(np.linalg.inv(H), kp_t), image_size)
+    inside_s = points_inside(transform_points_np(H, kp_s), image_size)
+    inside_t = points_inside(transform_points_np(np.linalg.inv(H), kp_t), image_size)
     return inside_s, inside_t
 
 
@@ -109,7 +110,7 @@ def repeatability(
     n = int(inside_s.sum() + inside_t.sum())
     if n == 0:
         return float("nan")
-    warped_s = warp_points(np.asarray(H, np.float64), kp_s)
+    warped_s = transform_points_np(np.asarray(H, np.float64), kp_s)
     finite_s = warped_s[np.isfinite(warped_s).all(axis=1)]
     repeated_s = _nearest_distance(warped_s[inside_s], kp_t) <= threshold
     repeated_t = _nearest_distance(kp_t[inside_t], finite_s) <= threshold
@@ -139,7 +140,7 @@ def correct_matches(
     matches = np.asarray(matches, np.int64).reshape(-1, 2)
     if len(matches) == 0:
         return np.zeros(0, bool)
-    projected = warp_points(np.asarray(H, np.float64), kp_s[matches[:, 0]])
+    projected = transform_points_np(np.asarray(H, np.float64), kp_s[matches[:, 0]])
     error = np.linalg.norm(projected - kp_t[matches[:, 1]], axis=1)
     with np.errstate(invalid="ignore"):
         return error <= threshold
