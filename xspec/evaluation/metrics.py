@@ -17,8 +17,9 @@ def window_max(values: Tensor, radius: int) -> Tensor:
     """Maximum over each (2r+1)^2 window, the image border padded with -inf: (B, H, W) -> same.
 
     ``F.max_pool2d(x, 2r + 1, stride=1, padding=r)`` computes the same values, but its CPU kernel
-    visits all (2r+1)^2 neighbours (52 ms on a 512x640 map at r = 4 here). The window max is
-    separable, and each 1-D pass is 2r elementwise maxima of shifted views: about 1 ms.
+    visits all (2r+1)^2 neighbours of every pixel. The window max is separable, and each 1-D pass
+    is 2r elementwise maxima of shifted views: O(r) work per pixel instead of O(r^2), and
+    vectorised (``benchmarks/speed.py`` times both).
     """
     height, width = values.shape[-2:]
     rows = F.pad(values, (radius, radius), value=float("-inf"))

@@ -97,8 +97,8 @@ def soft_match(
         points = _pseudo_targets(scaled, keys, values)
     else:
         # Without autograd, blocks of source rows: a few MB of similarities at a time instead of
-        # two fresh N x M arrays (105 MB each at 512 x 640, N = M = 5120). The same numbers;
-        # ~34 ms less per pair in the evaluate stages, though in isolation anywhere from 0 to 25 %.
+        # two fresh N x M arrays (105 MB each at 512 x 640, N = M = 5120). The same numbers, less
+        # memory traffic (benchmarks/speed.py times both paths).
         blocks = scaled.split(_ROWS_PER_BLOCK, dim=1)
         points = torch.cat([_pseudo_targets(block, keys, values) for block in blocks], dim=1)
     scores = sample_map(heatmap_t[:, None], points, image_size)[..., 0]
