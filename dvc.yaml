@@ -50,6 +50,7 @@ stages:
         - xspec/training/loop.py
         - xspec/training/losses.py
         - xspec/evaluation/metrics.py
+        - xspec/geometry.py
         - xspec/model/network.py
         - xspec/model/io.py
         - xspec/data/dataset.py
@@ -95,6 +96,7 @@ stages:
         - xspec/training/loop.py
         - xspec/training/losses.py
         - xspec/evaluation/metrics.py
+        - xspec/geometry.py
         - xspec/registration
         - xspec/model/network.py
         - xspec/model/io.py
@@ -142,6 +144,7 @@ stages:
         - xspec/registration
         - xspec/evaluation/feature_metrics.py
         - xspec/evaluation/metrics.py
+        - xspec/geometry.py
         - xspec/model/network.py
         - xspec/model/fold.py
         - xspec/model/io.py
@@ -193,6 +196,7 @@ stages:
       - xspec/data/split.py
       - xspec/evaluation/feature_metrics.py
       - xspec/evaluation/metrics.py
+      - xspec/geometry.py
       - xspec/model/network.py
       - xspec/model/fold.py
       - xspec/model/io.py
