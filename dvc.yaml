@@ -50,6 +50,7 @@ stages:
         - xspec/training/loop.py
         - xspec/training/losses.py
         - xspec/evaluation/metrics.py
+        - xspec/geometry.py
         - xspec/model/network.py
         - xspec/model/io.py
         - xspec/data/dataset.py
@@ -95,6 +96,7 @@ stages:
         - xspec/training/loop.py
         - xspec/training/losses.py
         - xspec/evaluation/metrics.py
+        - xspec/geometry.py
         - xspec/registration
         - xspec/model/network.py
         - xspec/model/io.py
@@ -147,6 +149,7 @@ stages:
         - xspec/methods
         - xspec/registration
         - xspec/registry.py
+        - xspec/geometry.py
         - xspec/model/network.py
         - xspec/model/fold.py
         - xspec/model/io.py
@@ -182,6 +185,7 @@ stages:
       - xspec/methods
       - xspec/registration
       - xspec/registry.py
+      - xspec/geometry.py
       - xspec/model/network.py
       - xspec/data/homography.py
       - xspec/data/hdf5.py
@@ -212,6 +216,7 @@ stages:
       - xspec/methods
       - xspec/registration
       - xspec/registry.py
+      - xspec/geometry.py
       - xspec/model/network.py
       - xspec/data/homography.py
       - xspec/data/hdf5.py

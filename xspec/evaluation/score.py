@@ -30,8 +30,8 @@ from xspec.evaluation.feature_metrics import (
     repeatability,
     shared_view,
 )
-from xspec.evaluation.metrics import mean_corner_error
 from xspec.evaluation.predict import PairPrediction, read_header, read_predictions
+from xspec.geometry import mean_corner_error
 from xspec.params import EvalThresholds
 
 REGISTRATION_COLUMNS = [
