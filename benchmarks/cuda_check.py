@@ -45,7 +45,6 @@ from xspec.model.fold import fold_batchnorm  # noqa: E402
 from xspec.model.network import MultiPoint, to_channels_last  # noqa: E402
 from xspec.params import Params, load_params  # noqa: E402
 from xspec.training.finetune import FinetuneLoss  # noqa: E402
-from xspec.training.pretrain import pair_config  # noqa: E402
 
 
 def timed_ms(step: Callable[[], object], device: torch.device, repeats: int) -> float:
@@ -65,7 +64,6 @@ def row(name: str, value: str, note: str = "") -> None:
 def training_batch(params: Params, size: int, device: torch.device) -> dict[str, torch.Tensor]:
     """``size`` real training pairs from pairs rendered in memory (no dataset files)."""
     crop = tuple(params.augment.crop)
-    config = pair_config(params.augment)
     flight = FlightConditions(name="check", hour=12.0, split="train", pairs=size)
     items = []
     for index in range(size):
@@ -73,7 +71,7 @@ def training_batch(params: Params, size: int, device: torch.device) -> dict[str,
         streams = np.random.SeedSequence([0, index]).spawn(6)
         rngs = tuple(np.random.default_rng(s) for s in streams)
         keypoints = pair.keypoints[:, ::-1].astype(np.float64)  # (row, col) -> (x, y)
-        items.append(make_pair(pair.optical, pair.thermal, keypoints, config, rngs))
+        items.append(make_pair(pair.optical, pair.thermal, keypoints, params.augment, rngs))
     batch = torch.utils.data.default_collate(items)
     return {k: v.to(device) for k, v in batch.items()}
 

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 
 from xspec.data.augment import (
-    PhotometricConfig,
     additive_shade,
     gaussian_noise,
     motion_blur,
@@ -13,9 +12,10 @@ from xspec.data.augment import (
     random_contrast,
     speckle_noise,
 )
+from xspec.params import PhotometricParams
 
 # Every operation off; tests switch one on at a time.
-OFF = PhotometricConfig(
+OFF = PhotometricParams(
     brightness=0.0,
     contrast=(1.0, 1.0),
     noise_std=0.0,
@@ -29,20 +29,20 @@ def image(seed: int = 0, shape: tuple[int, int] = (48, 64)) -> np.ndarray:
     return np.random.default_rng(seed).random(shape).astype(np.float32)
 
 
-def only(**kwargs) -> PhotometricConfig:
-    return PhotometricConfig(**{**OFF.__dict__, **kwargs})
+def only(**kwargs) -> PhotometricParams:
+    return PhotometricParams(**{**OFF.model_dump(), **kwargs})
 
 
 class TestPhotometricAugment:
     def test_range_shape_dtype(self):
         for seed in range(20):
             img = image(seed)
-            out = photometric_augment(img, np.random.default_rng(seed), PhotometricConfig())
+            out = photometric_augment(img, np.random.default_rng(seed), PhotometricParams())
             assert out.shape == img.shape and out.dtype == np.float32
             assert out.min() >= 0.0 and out.max() <= 1.0
 
     def test_deterministic_by_seed(self):
-        img, cfg = image(), PhotometricConfig()
+        img, cfg = image(), PhotometricParams()
         a = photometric_augment(img, np.random.default_rng(3), cfg)
         b = photometric_augment(img, np.random.default_rng(3), cfg)
         c = photometric_augment(img, np.random.default_rng(4), cfg)
@@ -52,12 +52,12 @@ class TestPhotometricAugment:
     def test_input_not_modified(self):
         img = image()
         copy = img.copy()
-        photometric_augment(img, np.random.default_rng(0), PhotometricConfig(speckle=0.5))
+        photometric_augment(img, np.random.default_rng(0), PhotometricParams(speckle=0.5))
         np.testing.assert_array_equal(img, copy)
 
     def test_disabled_returns_image(self):
         img = image()
-        out = photometric_augment(img, np.random.default_rng(0), PhotometricConfig(enabled=False))
+        out = photometric_augment(img, np.random.default_rng(0), PhotometricParams(enabled=False))
         np.testing.assert_array_equal(out, img)
 
     def test_all_off_is_identity(self):
@@ -88,7 +88,7 @@ class TestPhotometricAugment:
     @pytest.mark.parametrize("kwargs", [{"brightness": -0.1}, {"contrast": (1.5, 1.0)}])
     def test_invalid_config(self, kwargs):
         with pytest.raises(ValueError):
-            PhotometricConfig(**kwargs)
+            PhotometricParams(**kwargs)
 
 
 class TestBrightness:

@@ -7,10 +7,10 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from xspec.data.augment import PhotometricConfig
-from xspec.data.dataset import DUSTBIN, PairConfig, TrainingPairs, cell_labels
+from xspec.data.dataset import DUSTBIN, TrainingPairs, cell_labels
 from xspec.data.hdf5 import DatasetError, PairWriter, read_pair
 from xspec.data.homography import warp_image, warp_points
+from xspec.params import AugmentParams, PhotometricParams
 
 SHAPE = (64, 80)
 CROP = (32, 48)
@@ -83,7 +83,7 @@ class TestCellLabels:
 class TestTrainingPairs:
     def test_item_shapes_and_dtypes(self, files):
         images, labels, keys = files
-        item = TrainingPairs(images, labels, keys, PairConfig(crop=CROP), seed=0)[0]
+        item = TrainingPairs(images, labels, keys, AugmentParams(crop=CROP), seed=0)[0]
         h, w = CROP
         expected = {
             "source": ((1, h, w), torch.float32),
@@ -106,20 +106,20 @@ class TestTrainingPairs:
 
     def test_deterministic_per_seed_epoch_index(self, files):
         images, labels, keys = files
-        a = TrainingPairs(images, labels, keys, PairConfig(crop=CROP), seed=3)
-        b = TrainingPairs(images, labels, keys, PairConfig(crop=CROP), seed=3)
+        a = TrainingPairs(images, labels, keys, AugmentParams(crop=CROP), seed=3)
+        b = TrainingPairs(images, labels, keys, AugmentParams(crop=CROP), seed=3)
         for k, v in a[2].items():
             assert torch.equal(v, b[2][k]), k
         a.set_epoch(1)
         assert not torch.equal(a[2]["homography"], b[2]["homography"])
         b.set_epoch(1)
         assert torch.equal(a[2]["target"], b[2]["target"])
-        other_seed = TrainingPairs(images, labels, keys, PairConfig(crop=CROP), seed=4)
+        other_seed = TrainingPairs(images, labels, keys, AugmentParams(crop=CROP), seed=4)
         assert not torch.equal(a[2]["homography"], other_seed[2]["homography"])
 
     def test_images_are_crop_and_warped_crop(self, files):
         images, labels, keys = files
-        cfg = PairConfig(crop=CROP, photometric=PhotometricConfig(enabled=False))
+        cfg = AugmentParams(crop=CROP, photometric=PhotometricParams(enabled=False))
         ds = TrainingPairs(images, labels, keys, cfg, seed=0)
         h, w = CROP
         for index in range(len(ds)):
@@ -144,7 +144,7 @@ class TestTrainingPairs:
 
     def test_target_labels_consistent_with_h(self, files):
         images, labels, keys = files
-        ds = TrainingPairs(images, labels, keys, PairConfig(crop=CROP), seed=1)
+        ds = TrainingPairs(images, labels, keys, AugmentParams(crop=CROP), seed=1)
         n_target = 0
         for epoch in range(3):
             ds.set_epoch(epoch)
@@ -173,7 +173,7 @@ class TestTrainingPairs:
         images, labels, keys = files
         swapped = set()
         for swap in (True, False):
-            ds = TrainingPairs(images, labels, keys, PairConfig(crop=CROP, swap_spectra=swap), 0)
+            ds = TrainingPairs(images, labels, keys, AugmentParams(crop=CROP, swap_spectra=swap), 0)
             for epoch in range(4):
                 ds.set_epoch(epoch)
                 for index in range(len(ds)):
@@ -187,25 +187,25 @@ class TestTrainingPairs:
     def test_crop_larger_than_image(self, files):
         images, labels, keys = files
         with pytest.raises(DatasetError, match=r"pairs\.hdf5.*\(64, 80\).*\(72, 48\)"):
-            TrainingPairs(images, labels, keys, PairConfig(crop=(72, 48)), seed=0)
+            TrainingPairs(images, labels, keys, AugmentParams(crop=(72, 48)), seed=0)
 
     def test_missing_keys(self, files, tmp_path):
         images, labels, keys = files
         with pytest.raises(DatasetError, match=r"pairs\.hdf5: no group 'nope'"):
-            TrainingPairs(images, labels, [*keys, "nope"], PairConfig(crop=CROP), seed=0)
+            TrainingPairs(images, labels, [*keys, "nope"], AugmentParams(crop=CROP), seed=0)
         other = tmp_path / "other_labels.hdf5"
         with PairWriter(tmp_path / "other.hdf5", other) as w:
             w.write(keys[0], np.zeros(SHAPE), np.zeros(SHAPE), np.zeros((0, 2), np.int64))
         with pytest.raises(DatasetError, match=rf"other_labels\.hdf5: no group '{keys[1]}'"):
-            TrainingPairs(images, other, keys, PairConfig(crop=CROP), seed=0)
+            TrainingPairs(images, other, keys, AugmentParams(crop=CROP), seed=0)
 
     def test_bad_crop(self):
         with pytest.raises(ValueError, match="multiples of 8"):
-            PairConfig(crop=(30, 48))
+            AugmentParams(crop=(30, 48))
 
     def test_dataloader_collates_and_workers_agree(self, files):
         images, labels, keys = files
-        ds = TrainingPairs(images, labels, keys, PairConfig(crop=CROP), seed=5)
+        ds = TrainingPairs(images, labels, keys, AugmentParams(crop=CROP), seed=5)
         ds.set_epoch(2)
         serial = list(DataLoader(ds, batch_size=2, num_workers=0))
         parallel = list(DataLoader(ds, batch_size=2, num_workers=2))

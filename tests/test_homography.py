@@ -7,7 +7,6 @@ import numpy as np
 import pytest
 
 from xspec.data.homography import (
-    HomographyConfig,
     homography_from_points,
     points_inside,
     sample_homography,
@@ -16,10 +15,11 @@ from xspec.data.homography import (
     warp_image,
     warp_points,
 )
+from xspec.params import HomographyParams
 
 H_, W_ = 240, 320
 CORNERS = np.array([[-0.5, -0.5], [-0.5, H_ - 0.5], [W_ - 0.5, H_ - 0.5], [W_ - 0.5, -0.5]])
-STILL = HomographyConfig(perspective=0.0, scaling=0.0, rotation=0.0, translation=False)
+STILL = HomographyParams(perspective=0.0, scaling=0.0, rotation=0.0, translation=False)
 
 
 def translation(tx: float, ty: float) -> np.ndarray:
@@ -51,7 +51,7 @@ class TestSampleHomography:
         np.testing.assert_allclose(warp_points(H, patch - 0.5), CORNERS[[0, 2]], atol=1e-9)
 
     def test_invert_gives_inverse(self):
-        cfg = HomographyConfig(invert=True)
+        cfg = HomographyParams(invert=True)
         for seed in range(5):
             H = sample_homography(np.random.default_rng(seed), H_, W_)
             Hi = sample_homography(np.random.default_rng(seed), H_, W_, cfg)
@@ -66,7 +66,7 @@ class TestSampleHomography:
 
     @pytest.mark.parametrize("truncated_normal", [False, True])
     def test_many_seeds_well_formed(self, truncated_normal):
-        cfg = HomographyConfig(truncated_normal=truncated_normal)
+        cfg = HomographyParams(truncated_normal=truncated_normal)
         norm = np.diag([1 / W_, 1 / H_, 1.0])
         for seed in range(300):
             H = sample_homography(np.random.default_rng(seed), H_, W_, cfg)
@@ -81,7 +81,7 @@ class TestSampleHomography:
             assert (np.linalg.det(H) / w**3 > 0).all()
 
     def test_without_artifacts_target_comes_from_inside_source(self):
-        cfg = HomographyConfig(allow_artifacts=False)
+        cfg = HomographyParams(allow_artifacts=False)
         for seed in range(200):
             H = sample_homography(np.random.default_rng(seed), H_, W_, cfg)
             patch = warp_points(np.linalg.inv(H), CORNERS)
@@ -91,7 +91,7 @@ class TestSampleHomography:
         assert valid.all()
 
     def test_translation_stays_within_overflow(self):
-        cfg = HomographyConfig(perspective=0.0, scaling=0.0, rotation=0.0)
+        cfg = HomographyParams(perspective=0.0, scaling=0.0, rotation=0.0)
         lo = -cfg.translation_overflow * np.array([W_, H_]) - 0.5
         hi = (1 + cfg.translation_overflow) * np.array([W_, H_]) - 0.5
         for seed in range(200):
@@ -102,7 +102,7 @@ class TestSampleHomography:
 
     def test_patch_area_within_scaling_bounds(self):
         # Rotation (in normalised coordinates) and translation keep the area; scaling sets it.
-        cfg = HomographyConfig(perspective=0.0)
+        cfg = HomographyParams(perspective=0.0)
         r, a = cfg.patch_ratio, cfg.scaling
         ratios = []
         for seed in range(200):
@@ -114,7 +114,7 @@ class TestSampleHomography:
         assert ratios.min() < r**2 < ratios.max()
 
     def test_rotation_reaches_its_range(self):
-        cfg = HomographyConfig(perspective=0.0, scaling=0.0, translation=False)
+        cfg = HomographyParams(perspective=0.0, scaling=0.0, translation=False)
         angles = []
         for seed in range(200):
             patch = sample_patch(np.random.default_rng(seed), cfg)
@@ -136,7 +136,7 @@ class TestSampleHomography:
     )
     def test_invalid_config(self, kwargs):
         with pytest.raises(ValueError):
-            HomographyConfig(**kwargs)
+            HomographyParams(**kwargs)
 
 
 class TestHomographyFromPoints:

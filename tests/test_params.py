@@ -66,6 +66,16 @@ class TestErrors:
         raw["synthesize"]["flights"][0]["haze"] = 1.2
         assert "synthesize.flights[0].haze = 1.2" in self._error(tmp_path, raw)
 
+    def test_homography_that_folds_over(self, tmp_path: Path, raw: dict) -> None:
+        raw["augment"]["homography"]["perspective"] = 0.4  # > 0.85 * (1 - 0.2) / 2
+        msg = self._error(tmp_path, raw)
+        assert "augment.homography" in msg and "perspective = 0.4" in msg and "fold" in msg
+
+    def test_reversed_range(self, tmp_path: Path, raw: dict) -> None:
+        raw["augment"]["photometric"]["contrast"] = [1.8, 0.3]
+        msg = self._error(tmp_path, raw)
+        assert "augment.photometric" in msg and "contrast = [1.8, 0.3]" in msg
+
     def test_missing_required(self, tmp_path: Path, raw: dict) -> None:
         del raw["synthesize"]["flights"]
         msg = self._error(tmp_path, raw)

@@ -115,37 +115,89 @@ class SplitParams(Section):
 
 
 class HomographyParams(Section):
-    """Homographic augmentation of training pairs (MultiPoint's parameters)."""
+    """Random homographies (:func:`xspec.data.homography.sample_homography`; MultiPoint's values).
 
+    Lengths are fractions of the image size (normalised coordinates, x / W and y / H). The keys
+    after ``patch_ratio`` are not in params.yaml: their defaults are MultiPoint's sampling.
+    """
+
+    # Amplitude of the perspective displacement of the patch corners, in x and y.
     perspective: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.2
+    # The patch is scaled about its centre by s in [1 - scaling, 1 + scaling].
     scaling: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.2
-    rotation: Annotated[float, Field(ge=0.0, le=3.1416)] = 1.5708  # radians, +-pi/2
+    rotation: Annotated[float, Field(ge=0.0, le=3.1416)] = 1.5708  # largest |angle|, radians
+    # How far (fraction of the size) a translation may push the patch out of the image; only
+    # with allow_artifacts.
     translation_overflow: Annotated[float, Field(ge=0.0, lt=1.0)] = 0.05
-    patch_ratio: Annotated[float, Field(gt=0.0, le=1.0)] = 0.85
+    patch_ratio: Annotated[float, Field(gt=0.0, le=1.0)] = 0.85  # side of the centred patch
+    translation: bool = True  # translate the patch at random
+    # The patch may leave the image (the target then has pixels from outside the source, marked
+    # invalid by warp_image). False: scales, angles, displacements and translations are
+    # restricted to keep the patch inside.
+    allow_artifacts: bool = True
+    n_scales: PositiveInt = 10  # candidate scales drawn; one (valid) candidate is kept
+    n_angles: PositiveInt = 25  # candidate angles drawn; one (valid) candidate is kept
+    # Perspective displacements and scales from a normal of std amplitude / 2 truncated at
+    # +-2 sigma (SuperPoint) instead of uniform in +-amplitude (MultiPoint).
+    truncated_normal: bool = False
+    # False (SuperPoint's geometry): the sampled patch of the source maps onto the whole target,
+    # a zoomed-in view of the source. True (MultiPoint's training code,
+    # getPerspectiveTransform(image corners, patch)): the whole source maps onto the sampled
+    # patch of the target, the source shrunk with invalid borders. Either way H maps source to
+    # target.
+    invert: bool = False
+
+    @model_validator(mode="after")
+    def _no_fold_over(self) -> HomographyParams:
+        # The two edges a displacement moves must not cross, even on the smallest patch.
+        smallest = self.patch_ratio * (1.0 - self.scaling)
+        if self.perspective >= 0.5 * smallest:
+            raise ValueError(
+                f"perspective = {self.perspective}: expected in [0, patch_ratio * (1 - scaling) "
+                f"/ 2) = [0, {0.5 * smallest:.4g}) so the patch cannot fold over"
+            )
+        return self
 
 
 class PhotometricParams(Section):
-    """Photometric augmentation of both images of a training pair, ops in random order."""
+    """Photometric augmentation of both images of a training pair, ops in random order
+    (:func:`xspec.data.augment.photometric_augment`; MultiPoint's values).
 
-    enabled: bool = True
-    brightness: Annotated[float, Field(ge=0.0, le=1.0)] = 0.15
+    An operation whose values make it the identity (brightness 0, contrast (1, 1), noise_std 0,
+    speckle 0, shading_ellipses 0, motion_blur < 3) is skipped. The shading keys are not in
+    params.yaml: their defaults are SuperPoint's.
+    """
+
+    enabled: bool = True  # false: images unchanged
+    brightness: Annotated[float, Field(ge=0.0, le=1.0)] = 0.15  # additive, uniform in +-b
+    # Range of the factor the deviations from the image mean are multiplied by.
     contrast: tuple[Annotated[float, Field(gt=0.0)], Annotated[float, Field(gt=0.0)]] = (0.3, 1.8)
-    noise_std: Annotated[float, Field(ge=0.0, le=1.0)] = 0.06
+    noise_std: Annotated[float, Field(ge=0.0, le=1.0)] = 0.06  # Gaussian, std uniform in [0, s]
+    # Salt and pepper: each pixel set to 0 (or 1) with probability p, p uniform in [0, speckle].
     speckle: Probability = 0.0035
-    shading_ellipses: NonNegativeInt = 20
-    motion_blur: NonNegativeInt = 3
+    shading_ellipses: NonNegativeInt = 20  # largest number of ellipses of the shading mask
+    # Range of the shading strength t: image * (1 - t * mask).
+    shading_transparency: tuple[float, float] = (-0.5, 0.8)
+    # Range [low, high) of the Gaussian kernel size that blurs the shading mask.
+    shading_kernel: tuple[PositiveInt, PositiveInt] = (50, 100)
+    motion_blur: NonNegativeInt = 3  # largest (odd) kernel size of the linear motion blur
 
     @model_validator(mode="after")
     def _ordered(self) -> PhotometricParams:
-        if self.contrast[0] > self.contrast[1]:
-            raise ValueError(f"contrast = {list(self.contrast)}: expected [low, high]")
+        for name in ("contrast", "shading_transparency", "shading_kernel"):
+            low, high = getattr(self, name)
+            if low > high:
+                raise ValueError(f"{name} = {[low, high]}: expected [low, high]")
         return self
 
 
 class AugmentParams(Section):
-    """Training pairs: a crop shared by both spectra, one image warped, a random spectrum swap."""
+    """Training pairs (:class:`xspec.data.dataset.TrainingPairs`): a crop shared by both spectra,
+    one image warped, a random spectrum swap, photometric augmentation of both."""
 
-    crop: tuple[PositiveInt, PositiveInt] = (240, 320)
+    crop: tuple[PositiveInt, PositiveInt] = (240, 320)  # (h, w), multiples of 8
+    # Draw at random which spectrum is the source; false: optical is always the source, thermal
+    # the (warped) target.
     swap_spectra: bool = True
     homography: HomographyParams = HomographyParams()
     photometric: PhotometricParams = PhotometricParams()

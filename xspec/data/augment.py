@@ -8,54 +8,11 @@ order and clips to [0, 1] after each, as MultiPoint does, so the result is in [0
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-
-@dataclass(frozen=True)
-class PhotometricConfig:
-    """Parameters of :func:`photometric_augment` (MultiPoint's training values by default).
-
-    An operation whose parameters make it the identity (brightness 0, contrast (1, 1),
-    noise_std 0, speckle 0, shading_ellipses 0, motion_blur < 3) is skipped.
-
-    Attributes:
-        enabled: False returns images unchanged.
-        brightness: additive change, uniform in [-brightness, brightness].
-        contrast: range of the factor the deviations from the image mean are multiplied by.
-        noise_std: additive Gaussian noise of standard deviation uniform in [0, noise_std].
-        speckle: salt-and-pepper noise: each pixel set to 0 (or 1) with probability p, p
-            uniform in [0, speckle].
-        shading_ellipses: largest number of ellipses of the shading mask (drawn in [1, n]).
-        shading_transparency: range of the shading strength t: image * (1 - t * mask).
-        shading_kernel: range [low, high) of the Gaussian kernel size that blurs the mask.
-        motion_blur: largest (odd) kernel size of the linear motion blur.
-    """
-
-    enabled: bool = True
-    brightness: float = 0.15
-    contrast: tuple[float, float] = (0.3, 1.8)
-    noise_std: float = 0.06
-    speckle: float = 0.0035
-    shading_ellipses: int = 20
-    shading_transparency: tuple[float, float] = (-0.5, 0.8)
-    shading_kernel: tuple[int, int] = (50, 100)
-    motion_blur: int = 3
-
-    def __post_init__(self) -> None:
-        for name in ("brightness", "noise_std", "speckle", "shading_ellipses", "motion_blur"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} = {getattr(self, name)}: expected >= 0")
-        for name in ("contrast", "shading_transparency", "shading_kernel"):
-            lo, hi = getattr(self, name)
-            if lo > hi:
-                raise ValueError(f"{name} = {[lo, hi]}: expected [low, high]")
-        if self.contrast[0] < 0:
-            raise ValueError(f"contrast = {list(self.contrast)}: expected factors >= 0")
-        if self.shading_kernel[0] < 1:
-            raise ValueError(f"shading_kernel = {list(self.shading_kernel)}: expected sizes >= 1")
+from xspec.params import PhotometricParams
 
 
 def _clip(image: np.ndarray) -> np.ndarray:
@@ -150,7 +107,7 @@ def motion_blur(image: np.ndarray, rng: np.random.Generator, max_kernel: int) ->
 _Op = Callable[[np.ndarray, np.random.Generator], np.ndarray]
 
 
-def _ops(config: PhotometricConfig) -> list[_Op]:
+def _ops(config: PhotometricParams) -> list[_Op]:
     """The operations the config enables, in a fixed order (shuffled per image)."""
     ops: list[_Op] = []
     if config.brightness > 0:
@@ -177,7 +134,7 @@ def _ops(config: PhotometricConfig) -> list[_Op]:
 
 
 def photometric_augment(
-    image: np.ndarray, rng: np.random.Generator, config: PhotometricConfig
+    image: np.ndarray, rng: np.random.Generator, config: PhotometricParams
 ) -> np.ndarray:
     """Apply the enabled photometric operations in a random order.
 

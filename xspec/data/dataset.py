@@ -13,7 +13,6 @@ nothing but (seed, epoch, index): not on DataLoader workers, their number or the
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
@@ -21,43 +20,13 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from xspec.data.augment import PhotometricConfig, photometric_augment
+from xspec.data.augment import photometric_augment
 from xspec.data.hdf5 import SPECTRA, DatasetError, list_keys, read_keypoints, read_pair
-from xspec.data.homography import (
-    HomographyConfig,
-    points_inside,
-    sample_homography,
-    warp_image,
-    warp_points,
-)
+from xspec.data.homography import points_inside, sample_homography, warp_image, warp_points
+from xspec.params import AugmentParams
 
 CELL = 8
 DUSTBIN = CELL * CELL  # the "no keypoint" class of a cell
-
-
-@dataclass(frozen=True)
-class PairConfig:
-    """How :class:`TrainingPairs` makes a training pair.
-
-    Attributes:
-        crop: (h, w) of the random crop, both multiples of 8 (the paper: 240 x 320).
-        homography: the random homography warping the target.
-        photometric: the augmentation applied to each image independently.
-        swap_spectra: draw at random which spectrum is the source; False: optical is always the
-            source, thermal the (warped) target.
-    """
-
-    crop: tuple[int, int] = (240, 320)
-    homography: HomographyConfig = field(default_factory=HomographyConfig)
-    photometric: PhotometricConfig = field(default_factory=PhotometricConfig)
-    swap_spectra: bool = True
-
-    def __post_init__(self) -> None:
-        h, w = self.crop
-        if h <= 0 or w <= 0 or h % CELL or w % CELL:
-            raise ValueError(
-                f"crop = {list(self.crop)}: both sides must be positive multiples of {CELL}"
-            )
 
 
 def round_pixels(points: np.ndarray) -> np.ndarray:
@@ -134,7 +103,7 @@ class TrainingPairs(Dataset):
         images: str | Path,
         labels: str | Path,
         keys: Sequence[str],
-        config: PairConfig,
+        config: AugmentParams,
         seed: int,
     ) -> None:
         if seed < 0:
@@ -212,7 +181,7 @@ def make_pair(
     optical: np.ndarray,
     thermal: np.ndarray,
     keypoints_xy: np.ndarray,
-    config: PairConfig,
+    config: AugmentParams,
     rngs: tuple[np.random.Generator, ...],
 ) -> dict[str, torch.Tensor]:
     """Turn one aligned pair into a training item (see :class:`TrainingPairs`).

@@ -10,79 +10,18 @@ All arrays are numpy; homographies are float64 and normalised to ``H[2, 2] == 1`
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from statistics import NormalDist
 
 import cv2
 import numpy as np
 
+from xspec.params import HomographyParams
+
 # Corners of the unit square, (x, y): top-left, bottom-left, bottom-right, top-right (the order
 # SuperPoint and MultiPoint perturb them in: indices 0, 1 form the left edge, 2, 3 the right).
 _UNIT_CORNERS = np.array([[0.0, 0.0], [0.0, 1.0], [1.0, 1.0], [1.0, 0.0]])
 _EPS = 1e-9
-
-
-@dataclass(frozen=True)
-class HomographyConfig:
-    """Parameters of :func:`sample_homography` (MultiPoint's training values by default).
-
-    Lengths are fractions of the image size (normalised coordinates, x / W and y / H).
-
-    Attributes:
-        perspective: amplitude of the perspective displacement of the patch corners, in x and y.
-        scaling: scaling amplitude: the patch is scaled about its centre by s in [1 - a, 1 + a].
-        rotation: largest |angle| in radians of the rotation of the patch about its centre.
-        translation_overflow: how far (fraction of the size) a translation may push the patch
-            out of the image; only used when ``allow_artifacts``.
-        patch_ratio: side of the initial centred patch, as a fraction of the image sides.
-        translation: whether to translate the patch at random.
-        allow_artifacts: whether the patch may leave the image (the target then has pixels
-            from outside the source, marked invalid by :func:`warp_image`). If False, scales,
-            angles, displacements and translations are restricted to keep the patch inside.
-        n_scales: number of candidate scales drawn; one (valid) candidate is kept.
-        n_angles: number of candidate angles drawn; one (valid) candidate is kept.
-        truncated_normal: draw perspective displacements and scales from a normal of standard
-            deviation amplitude / 2 truncated at +-2 sigma (SuperPoint) instead of uniformly in
-            +-amplitude (MultiPoint).
-        invert: False (default, SuperPoint's geometry): the sampled patch of the source maps
-            onto the whole target, so the target is a zoomed-in view of the source. True
-            (MultiPoint's training code, ``getPerspectiveTransform(image corners, patch)``):
-            the whole source maps onto the sampled patch of the target, so the target shows
-            the source shrunk, with invalid borders. Either way ``H`` maps source to target.
-    """
-
-    perspective: float = 0.2
-    scaling: float = 0.2
-    rotation: float = math.pi / 2
-    translation_overflow: float = 0.05
-    patch_ratio: float = 0.85
-    translation: bool = True
-    allow_artifacts: bool = True
-    n_scales: int = 10
-    n_angles: int = 25
-    truncated_normal: bool = False
-    invert: bool = False
-
-    def __post_init__(self) -> None:
-        if not 0.0 < self.patch_ratio <= 1.0:
-            raise ValueError(f"patch_ratio = {self.patch_ratio}: expected in (0, 1]")
-        if not 0.0 <= self.scaling < 1.0:
-            raise ValueError(f"scaling = {self.scaling}: expected in [0, 1)")
-        # The two edges a displacement moves must not cross, even on the smallest patch.
-        smallest = self.patch_ratio * (1.0 - self.scaling)
-        if not 0.0 <= self.perspective < 0.5 * smallest:
-            raise ValueError(
-                f"perspective = {self.perspective}: expected in [0, patch_ratio * (1 - scaling) "
-                f"/ 2) = [0, {0.5 * smallest:.4g}) so the patch cannot fold over"
-            )
-        for name in ("rotation", "translation_overflow"):
-            if getattr(self, name) < 0.0:
-                raise ValueError(f"{name} = {getattr(self, name)}: expected >= 0")
-        for name in ("n_scales", "n_angles"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} = {getattr(self, name)}: expected >= 1")
 
 
 def _inside_unit(points: np.ndarray) -> np.ndarray:
@@ -102,7 +41,7 @@ def _draw(rng: np.random.Generator, lo: float, hi: float, amplitude: float, norm
     return float(np.clip(dist.inv_cdf(min(max(u, 1e-12), 1.0 - 1e-12)), lo, hi))
 
 
-def _perspective(patch: np.ndarray, rng: np.random.Generator, cfg: HomographyConfig) -> np.ndarray:
+def _perspective(patch: np.ndarray, rng: np.random.Generator, cfg: HomographyParams) -> np.ndarray:
     """Shift the left and right edges in x and tilt them in opposite directions in y."""
     amp = cfg.perspective
     lo_x, hi_x = np.full(2, -amp), np.full(2, amp)  # left edge, right edge
@@ -122,7 +61,7 @@ def _perspective(patch: np.ndarray, rng: np.random.Generator, cfg: HomographyCon
     return patch + np.array([[left, d], [left, -d], [right, d], [right, -d]])
 
 
-def _scale(patch: np.ndarray, rng: np.random.Generator, cfg: HomographyConfig) -> np.ndarray:
+def _scale(patch: np.ndarray, rng: np.random.Generator, cfg: HomographyParams) -> np.ndarray:
     """Scale about the patch centre by one of several candidate scales."""
     amp = cfg.scaling
     scales = np.array(
@@ -133,7 +72,7 @@ def _scale(patch: np.ndarray, rng: np.random.Generator, cfg: HomographyConfig) -
     return _pick(candidates, patch, rng, cfg.allow_artifacts)
 
 
-def _rotate(patch: np.ndarray, rng: np.random.Generator, cfg: HomographyConfig) -> np.ndarray:
+def _rotate(patch: np.ndarray, rng: np.random.Generator, cfg: HomographyParams) -> np.ndarray:
     """Rotate about the patch centre, in normalised coordinates (as SuperPoint and MultiPoint:
     on a non-square image this is a rotation combined with an anisotropic stretch)."""
     angles = rng.uniform(-cfg.rotation, cfg.rotation, cfg.n_angles)
@@ -156,7 +95,7 @@ def _pick(
     return candidates[rng.integers(len(candidates))]
 
 
-def _translate(patch: np.ndarray, rng: np.random.Generator, cfg: HomographyConfig) -> np.ndarray:
+def _translate(patch: np.ndarray, rng: np.random.Generator, cfg: HomographyParams) -> np.ndarray:
     """Translate within the margin the patch leaves in the image (plus the overflow)."""
     t_min, t_max = -patch.min(axis=0), 1.0 - patch.max(axis=0)
     if cfg.allow_artifacts:
@@ -166,12 +105,10 @@ def _translate(patch: np.ndarray, rng: np.random.Generator, cfg: HomographyConfi
     return patch + rng.uniform(lo, hi)
 
 
-_Step = Callable[[np.ndarray, np.random.Generator, HomographyConfig], np.ndarray]
+_Step = Callable[[np.ndarray, np.random.Generator, HomographyParams], np.ndarray]
 
 
-def sample_patch(
-    rng: np.random.Generator, config: HomographyConfig = HomographyConfig()
-) -> np.ndarray:
+def sample_patch(rng: np.random.Generator, config: HomographyParams | None = None) -> np.ndarray:
     """Sample the perturbed patch of :func:`sample_homography`, in normalised coordinates.
 
     Starts from the centred patch of side ``patch_ratio`` and applies the perspective
@@ -179,12 +116,13 @@ def sample_patch(
 
     Args:
         rng: the source of all random draws.
-        config: the sampling parameters.
+        config: the sampling parameters (None: the defaults, MultiPoint's).
 
     Returns:
         (4, 2) float64 patch corners (x / W, y / H): top-left, bottom-left, bottom-right,
         top-right of the image they map to.
     """
+    config = HomographyParams() if config is None else config
     margin = 0.5 * (1.0 - config.patch_ratio)
     patch = margin + config.patch_ratio * _UNIT_CORNERS
     steps: list[_Step] = [_perspective, _scale, _rotate]
@@ -230,7 +168,7 @@ def sample_homography(
     rng: np.random.Generator,
     height: int,
     width: int,
-    config: HomographyConfig = HomographyConfig(),
+    config: HomographyParams | None = None,
 ) -> np.ndarray:
     """Sample a random homography as MultiPoint / SuperPoint do, source to target pixels.
 
@@ -239,18 +177,19 @@ def sample_homography(
     order). ``H`` maps the patch's corners onto the corners of the whole target image, so the
     target is the patch seen head-on: ``H^-1`` maps the target's corners to the patch corners
     in the source. With ``config.invert`` it is the other way round (see
-    :class:`HomographyConfig`). With no perturbation ``H`` is the zoom by ``1 / patch_ratio``
-    about the image centre ``((W - 1) / 2, (H - 1) / 2)``.
+    :class:`~xspec.params.HomographyParams`). With no perturbation ``H`` is the zoom by
+    ``1 / patch_ratio`` about the image centre ``((W - 1) / 2, (H - 1) / 2)``.
 
     Args:
         rng: the source of all random draws (the same state gives the same ``H``).
         height: image height H in pixels, the same for source and target.
         width: image width W in pixels.
-        config: the sampling parameters.
+        config: the sampling parameters (None: the defaults, MultiPoint's).
 
     Returns:
         (3, 3) float64 homography, source pixels to target pixels, ``H[2, 2] == 1``.
     """
+    config = HomographyParams() if config is None else config
     patch = to_pixels(sample_patch(rng, config), height, width)
     image = to_pixels(_UNIT_CORNERS, height, width)
     if config.invert:

@@ -25,7 +25,7 @@ from threadpoolctl import ThreadpoolController
 from tqdm import tqdm
 
 from xspec.data.hdf5 import iter_pairs
-from xspec.data.homography import HomographyConfig, sample_homography, warp_image
+from xspec.data.homography import sample_homography, warp_image
 from xspec.data.split import Subset
 from xspec.evaluation.feature_metrics import (
     correct_matches,
@@ -71,12 +71,11 @@ class ProtocolPair:
 
 def protocol_pairs(subset: Subset, params: EvaluateParams) -> Iterator[ProtocolPair]:
     """The test pairs in key order, each warped by its own seeded homography."""
-    config = HomographyConfig(**params.homography.model_dump())
     keys = subset.keys[: params.max_pairs] if params.max_pairs else subset.keys
     for index, pair in enumerate(iter_pairs(subset.images, keys)):
         h, w = pair.optical.shape
         rng = np.random.default_rng(np.random.SeedSequence([params.seed, index]))
-        homography = sample_homography(rng, h, w, config)
+        homography = sample_homography(rng, h, w, params.homography)
         if params.source_spectrum == "thermal":
             source, other = pair.thermal, pair.optical
         else:

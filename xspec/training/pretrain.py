@@ -7,9 +7,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from xspec.data.augment import PhotometricConfig
-from xspec.data.dataset import PairConfig, TrainingPairs
-from xspec.data.homography import HomographyConfig
+from xspec.data.dataset import TrainingPairs
 from xspec.data.split import Split, Subset
 from xspec.evaluation.metrics import label_recall
 from xspec.model.network import MultiPoint, init_detector_prior, logits_to_heatmap
@@ -23,22 +21,11 @@ from xspec.training.losses import (
 )
 
 
-def pair_config(augment: AugmentParams) -> PairConfig:
-    """The training-pair settings of params.yaml `augment`, as the dataset takes them."""
-    photometric = augment.photometric.model_dump()
-    photometric["contrast"] = tuple(photometric["contrast"])
-    return PairConfig(
-        crop=tuple(augment.crop),
-        homography=HomographyConfig(**augment.homography.model_dump()),
-        photometric=PhotometricConfig(**photometric),
-        swap_spectra=augment.swap_spectra,
-    )
-
-
 def training_pairs(subset: Subset, augment: AugmentParams, seed: int) -> TrainingPairs:
+    """The training pairs of a split subset, made as params.yaml `augment` says."""
     if subset.labels is None:
         raise ValueError(f"{subset.images}: training pairs need a label file")
-    return TrainingPairs(subset.images, subset.labels, subset.keys, pair_config(augment), seed)
+    return TrainingPairs(subset.images, subset.labels, subset.keys, augment, seed)
 
 
 def forward_pair(model: nn.Module, batch: Batch) -> dict[str, Tensor]:
