@@ -13,9 +13,9 @@ paper's network):
    one's largest logit difference from the reference.
 2. A fine-tuning step (transfer loss, the differentiable pipeline) at the params' crop, batch 8:
    fp32, fp16 autocast with a GradScaler, bf16 autocast; each must give a finite loss.
-3. DDP with one process (nccl on CUDA, gloo on CPU), wrapped as ``xspec.training.loop.fit`` wraps it
-   (SyncBatchNorm, DistributedDataParallel): a few fp16 steps must change the weights and keep
-   the loss finite.
+3. DDP with one process (nccl on CUDA, gloo on CPU), wrapped by the loop's own
+   ``xspec.training.distributed.wrap_ddp`` (SyncBatchNorm on CUDA, DistributedDataParallel): a
+   few fp16 steps must change the weights and keep the loss finite.
 
 ``--device cpu`` runs the same code without autocast rows (CPU fp16 autocast is not a training
 path here, and bf16 is emulated on CPUs without it): a smoke test, not a benchmark. Exits 1 if a
@@ -44,6 +44,7 @@ from xspec.data.synthetic import FlightConditions, render_pair  # noqa: E402
 from xspec.model.fold import fold_batchnorm  # noqa: E402
 from xspec.model.network import MultiPoint, to_channels_last  # noqa: E402
 from xspec.params import Params, load_params  # noqa: E402
+from xspec.training.distributed import wrap_ddp  # noqa: E402
 from xspec.training.finetune import FinetuneLoss  # noqa: E402
 
 
@@ -167,12 +168,7 @@ def ddp_one_process(
     try:
         torch.manual_seed(0)
         model = to_channels_last(MultiPoint(width, params.model.descriptor_dim).to(device)).train()
-        wrapped: nn.Module = model
-        if device.type == "cuda":  # as xspec.training.loop.fit does
-            wrapped = nn.SyncBatchNorm.convert_sync_batchnorm(model)
-        wrapped = nn.parallel.DistributedDataParallel(
-            wrapped, device_ids=[device.index or 0] if device.type == "cuda" else None
-        )
+        wrapped = wrap_ddp(model, device)  # as xspec.training.loop.fit wraps it
         before = [p.detach().clone() for p in wrapped.parameters()]
         dtype = torch.float16 if device.type == "cuda" else None
         loss_fn = FinetuneLoss(params, "transfer")

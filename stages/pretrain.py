@@ -27,7 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     params = load_params(args.params)
     pick(params.pretrain.variants, args.variant, "pretrain.variants", args.params)
-    from xspec.training.loop import relaunch_with_torchrun
+    from xspec.training.distributed import relaunch_with_torchrun
 
     if relaunch_with_torchrun(params.pretrain.train.processes, __file__, argv):
         return 0

@@ -17,8 +17,12 @@ from xspec.data.split import read_split
 from xspec.model.io import load_model
 from xspec.model.network import MultiPoint
 from xspec.params import Params, load_params, read_yaml
-from xspec.training.loop import EpochSampler, FitResult, MetricFn, fit
+from xspec.training.checkpoint import TrainState
+from xspec.training.early_stopping import Monitor, should_stop
+from xspec.training.loop import FitResult, Run, fit
 from xspec.training.pretrain import PretrainLoss, pretrain, training_pairs
+from xspec.training.sampler import EpochSampler
+from xspec.training.validation import MetricFn, Validation
 
 from .conftest import ROOT
 
@@ -75,6 +79,25 @@ class TestEpochSampler:
         assert list(s) != first
         s.set_epoch(0)
         assert list(s) == first
+
+
+class TestMonitor:
+    def test_better_equal_worse(self) -> None:
+        state, monitor = TrainState(), Monitor("val/success", "max")
+        assert monitor.update(state, {"val/success": 0.2})  # the first value is the best
+        assert monitor.update(state, {"val/success": 0.2})  # equal: kept, but no progress
+        assert (state.best, state.bad_epochs) == (0.2, 1)
+        assert not monitor.update(state, {"val/success": 0.1})
+        assert (state.best, state.bad_epochs) == (0.2, 2) and should_stop(state, 2)
+        assert monitor.update(state, {"val/success": 0.5})
+        assert (state.best, state.bad_epochs) == (0.5, 0) and not should_stop(state, 2)
+
+    def test_minimised_and_never_stopping(self) -> None:
+        state, monitor = TrainState(), Monitor()  # val/total, minimised
+        for value in (3.0, 4.0, 5.0):
+            monitor.update(state, {"val/total": value})
+        assert (state.best, state.bad_epochs) == (3.0, 2)
+        assert not should_stop(state, 0)  # patience 0: early stopping off
 
 
 def test_tiny_training_lowers_the_loss(small_study: dict, tmp_path: Path, monkeypatch) -> None:
@@ -202,13 +225,8 @@ def _fit_monitored(
         training_pairs(split.train, params.augment, 0),
         training_pairs(split.val, params.augment, 1),
         params.pretrain.train,
-        tmp_path / "c.ckpt",
-        tmp_path / "live",
-        run_config={"test": monitor},
-        model_config=model.config,
-        metric_fn=metric_fn,
-        monitor=(monitor, "max"),
-        best=tmp_path / "best.pt",
+        Run({"test": monitor}, tmp_path / "c.ckpt", tmp_path / "live", tmp_path / "best.pt"),
+        Validation(metric_fn, monitor=Monitor(monitor, "max")),
     )
 
 

@@ -21,9 +21,12 @@ from xspec.model.io import load_model
 from xspec.model.network import MultiPoint
 from xspec.params import Params
 from xspec.registration.pipelines import DifferentiablePipeline, WeightedPipeline
-from xspec.training.loop import Batch, FitResult, fit
+from xspec.training.device import Batch
+from xspec.training.early_stopping import Monitor
+from xspec.training.loop import FitResult, Run, fit
 from xspec.training.losses import corner_loss, frobenius_loss, transfer_loss
 from xspec.training.pretrain import DirectLosses, forward_pair, training_pairs
+from xspec.training.validation import Validation
 
 
 def _halves(out: dict[str, Tensor]) -> tuple[dict[str, Tensor], dict[str, Tensor]]:
@@ -134,13 +137,7 @@ def finetune(
         training_pairs(split.train, params.augment, cfg.seed),
         training_pairs(split.val, params.augment, cfg.seed + 1),
         cfg,
-        checkpoint,
-        live_dir,
-        run_config,
-        model.config,
-        metric_fn=validation,
-        monitor=("val/success", "max"),
-        summarise=validation.summarise,
-        best=best,
+        Run(run_config, checkpoint, live_dir, best),
+        Validation(validation, validation.summarise, Monitor("val/success", "max")),
     )
     return model, result

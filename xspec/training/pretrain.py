@@ -12,13 +12,15 @@ from xspec.data.split import Split, Subset
 from xspec.evaluation.metrics import label_recall
 from xspec.model.network import MultiPoint, init_detector_prior, logits_to_heatmap
 from xspec.params import AugmentParams, Params
-from xspec.training.loop import Batch, FitResult, fit
+from xspec.training.device import Batch
+from xspec.training.loop import FitResult, Run, fit
 from xspec.training.losses import (
     descriptor_loss,
     detector_loss,
     keypoint_class_weights,
     valid_cells,
 )
+from xspec.training.validation import Validation
 
 
 def training_pairs(subset: Subset, augment: AugmentParams, seed: int) -> TrainingPairs:
@@ -123,10 +125,7 @@ def pretrain(
         training_pairs(split.train, params.augment, cfg.seed),
         training_pairs(split.val, params.augment, cfg.seed + 1),
         cfg,
-        checkpoint,
-        live_dir,
-        run_config,
-        model.config,
-        metric_fn=detection_metrics,
+        Run(run_config, checkpoint, live_dir),
+        Validation(metrics=detection_metrics),
     )
     return model, result
