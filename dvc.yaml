@@ -48,6 +48,13 @@ stages:
         - stages/pretrain.py
         - xspec/training/pretrain.py
         - xspec/training/loop.py
+        - xspec/training/checkpoint.py
+        - xspec/training/device.py
+        - xspec/training/distributed.py
+        - xspec/training/early_stopping.py
+        - xspec/training/live.py
+        - xspec/training/sampler.py
+        - xspec/training/validation.py
         - xspec/training/losses.py
         - xspec/evaluation/metrics.py
         - xspec/model/network.py
@@ -93,6 +100,13 @@ stages:
         - xspec/training/finetune.py
         - xspec/training/pretrain.py
         - xspec/training/loop.py
+        - xspec/training/checkpoint.py
+        - xspec/training/device.py
+        - xspec/training/distributed.py
+        - xspec/training/early_stopping.py
+        - xspec/training/live.py
+        - xspec/training/sampler.py
+        - xspec/training/validation.py
         - xspec/training/losses.py
         - xspec/evaluation/metrics.py
         - xspec/registration
