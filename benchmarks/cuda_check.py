@@ -13,9 +13,9 @@ paper's network):
    one's largest logit difference from the reference.
 2. A fine-tuning step (transfer loss, the differentiable pipeline) at the params' crop, batch 8:
    fp32, fp16 autocast with a GradScaler, bf16 autocast; each must give a finite loss.
-3. DDP with one process (nccl on CUDA, gloo on CPU), wrapped as ``xspec.training.loop.fit`` wraps it
-   (SyncBatchNorm, DistributedDataParallel): a few fp16 steps must change the weights and keep
-   the loss finite.
+3. DDP with one process (nccl on CUDA, gloo on CPU), wrapped by the loop's own
+   ``xspec.training.distributed.wrap_ddp`` (SyncBatchNorm on CUDA, DistributedDataParallel): a
+   few fp16 steps must change the weights and keep the loss finite.
 
 ``--device cpu`` runs the same code without autocast rows (CPU fp16 autocast is not a training
 path here, and bf16 is emulated on CPUs without it): a smoke test, not a benchmark. Exits 1 if a
@@ -44,8 +44,8 @@ from xspec.data.synthetic import FlightConditions, render_pair  # noqa: E402
 from xspec.model.fold import fold_batchnorm  # noqa: E402
 from xspec.model.network import MultiPoint, to_channels_last  # noqa: E402
 from xspec.params import Params, load_params  # noqa: E402
+from xspec.training.distributed import wrap_ddp  # noqa: E402
 from xspec.training.finetune import FinetuneLoss  # noqa: E402
-from xspec.training.pretrain import pair_config  # noqa: E402
 
 
 def timed_ms(step: Callable[[], object], device: torch.device, repeats: int) -> float:
@@ -65,7 +65,6 @@ def row(name: str, value: str, note: str = "") -> None:
 def training_batch(params: Params, size: int, device: torch.device) -> dict[str, torch.Tensor]:
     """``size`` real training pairs from pairs rendered in memory (no dataset files)."""
     crop = tuple(params.augment.crop)
-    config = pair_config(params.augment)
     flight = FlightConditions(name="check", hour=12.0, split="train", pairs=size)
     items = []
     for index in range(size):
@@ -73,7 +72,7 @@ def training_batch(params: Params, size: int, device: torch.device) -> dict[str,
         streams = np.random.SeedSequence([0, index]).spawn(6)
         rngs = tuple(np.random.default_rng(s) for s in streams)
         keypoints = pair.keypoints[:, ::-1].astype(np.float64)  # (row, col) -> (x, y)
-        items.append(make_pair(pair.optical, pair.thermal, keypoints, config, rngs))
+        items.append(make_pair(pair.optical, pair.thermal, keypoints, params.augment, rngs))
     batch = torch.utils.data.default_collate(items)
     return {k: v.to(device) for k, v in batch.items()}
 
@@ -169,12 +168,7 @@ def ddp_one_process(
     try:
         torch.manual_seed(0)
         model = to_channels_last(MultiPoint(width, params.model.descriptor_dim).to(device)).train()
-        wrapped: nn.Module = model
-        if device.type == "cuda":  # as xspec.training.loop.fit does
-            wrapped = nn.SyncBatchNorm.convert_sync_batchnorm(model)
-        wrapped = nn.parallel.DistributedDataParallel(
-            wrapped, device_ids=[device.index or 0] if device.type == "cuda" else None
-        )
+        wrapped = wrap_ddp(model, device)  # as xspec.training.loop.fit wraps it
         before = [p.detach().clone() for p in wrapped.parameters()]
         dtype = torch.float16 if device.type == "cuda" else None
         loss_fn = FinetuneLoss(params, "transfer")

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from xspec.data.hdf5 import ImagePair, iter_pairs, read_pair
-from xspec.data.homography import HomographyConfig, sample_homography, warp_image
+from xspec.data.homography import sample_homography, warp_image
 from xspec.data.split import Subset
 from xspec.params import EvaluateParams
 
@@ -62,9 +62,8 @@ def protocol_keys(subset: Subset, params: EvaluateParams) -> list[str]:
 
 def pair_homography(index: int, size: tuple[int, int], params: EvaluateParams) -> np.ndarray:
     """The ground truth of the ``index``-th test pair: (3, 3) float64, seeded by (seed, index)."""
-    config = HomographyConfig(**params.homography.model_dump())
     rng = np.random.default_rng(np.random.SeedSequence([params.seed, index]))
-    return sample_homography(rng, size[0], size[1], config)
+    return sample_homography(rng, size[0], size[1], params.homography)
 
 
 def protocol_pairs(subset: Subset, params: EvaluateParams) -> Iterator[ProtocolPair]:

@@ -7,38 +7,27 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from xspec.data.augment import PhotometricConfig
-from xspec.data.dataset import PairConfig, TrainingPairs
-from xspec.data.homography import HomographyConfig
+from xspec.data.dataset import TrainingPairs
 from xspec.data.split import Split, Subset
 from xspec.evaluation.metrics import label_recall
 from xspec.model.network import MultiPoint, init_detector_prior, logits_to_heatmap
 from xspec.params import AugmentParams, Params
-from xspec.training.loop import Batch, FitResult, fit
+from xspec.training.device import Batch
+from xspec.training.loop import FitResult, Run, fit
 from xspec.training.losses import (
     descriptor_loss,
     detector_loss,
     keypoint_class_weights,
     valid_cells,
 )
-
-
-def pair_config(augment: AugmentParams) -> PairConfig:
-    """The training-pair settings of params.yaml `augment`, as the dataset takes them."""
-    photometric = augment.photometric.model_dump()
-    photometric["contrast"] = tuple(photometric["contrast"])
-    return PairConfig(
-        crop=tuple(augment.crop),
-        homography=HomographyConfig(**augment.homography.model_dump()),
-        photometric=PhotometricConfig(**photometric),
-        swap_spectra=augment.swap_spectra,
-    )
+from xspec.training.validation import Validation
 
 
 def training_pairs(subset: Subset, augment: AugmentParams, seed: int) -> TrainingPairs:
+    """The training pairs of a split subset, made as params.yaml `augment` says."""
     if subset.labels is None:
         raise ValueError(f"{subset.images}: training pairs need a label file")
-    return TrainingPairs(subset.images, subset.labels, subset.keys, pair_config(augment), seed)
+    return TrainingPairs(subset.images, subset.labels, subset.keys, augment, seed)
 
 
 def forward_pair(model: nn.Module, batch: Batch) -> dict[str, Tensor]:
@@ -136,10 +125,7 @@ def pretrain(
         training_pairs(split.train, params.augment, cfg.seed),
         training_pairs(split.val, params.augment, cfg.seed + 1),
         cfg,
-        checkpoint,
-        live_dir,
-        run_config,
-        model.config,
-        metric_fn=detection_metrics,
+        Run(run_config, checkpoint, live_dir),
+        Validation(metrics=detection_metrics),
     )
     return model, result
