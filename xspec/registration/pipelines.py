@@ -21,6 +21,7 @@ from torch import Tensor
 
 from xspec.geometry import transform_points
 from xspec.model.network import logits_to_heatmap
+from xspec.params import PipelineParams, RansacParams
 from xspec.registration.estimate import inlier_score, weighted_dlt
 from xspec.registration.extract import Keypoints, extract_keypoints
 from xspec.registration.match import Matches, soft_match
@@ -107,6 +108,13 @@ class DifferentiablePipeline:
         self.inlier_sharpness = inlier_sharpness
         self.window = window
 
+    @classmethod
+    def from_params(cls, params: PipelineParams) -> DifferentiablePipeline:
+        """The pipeline of ``finetune.pipeline``."""
+        return cls(
+            params.temperature, params.inlier_threshold, params.inlier_sharpness, params.window
+        )
+
     def __call__(
         self,
         src_out: dict[str, Tensor],
@@ -161,6 +169,12 @@ class WeightedPipeline:
         self.window = window
         self.seed = seed
         self.batch_hypotheses = batch_hypotheses
+
+    @classmethod
+    def from_params(cls, temperature: float, window: int, ransac: RansacParams) -> WeightedPipeline:
+        """The pipeline with a params section's soft matching and ``ransac`` settings."""
+        r = ransac
+        return cls(temperature, r.threshold, r.confidence, r.max_iters, window, r.seed)
 
     @torch.no_grad()
     def __call__(

@@ -27,11 +27,8 @@ class Weighted:
     """
 
     def __init__(self, settings: WeightedEvalParams | None = None) -> None:
-        self.settings = settings = settings or WeightedEvalParams()
-        r = settings.ransac
-        self.core = WeightedPipeline(
-            settings.temperature, r.threshold, r.confidence, r.max_iters, settings.window, r.seed
-        )
+        self.settings = s = settings or WeightedEvalParams()
+        self.core = WeightedPipeline.from_params(s.temperature, s.window, s.ransac)
 
     def __call__(self, source: Features, target: Features, image_size: tuple[int, int]) -> Estimate:
         """Dense maps of both images -> :class:`Estimate` over every soft match."""

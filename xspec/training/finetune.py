@@ -44,9 +44,7 @@ class FinetuneLoss:
         self.weights = self.variant.loss
         self.direct = DirectLosses(params, self.variant.weighted_detector)
         p = params.finetune.pipeline
-        self.pipeline = DifferentiablePipeline(
-            p.temperature, p.inlier_threshold, p.inlier_sharpness, p.window
-        )
+        self.pipeline = DifferentiablePipeline.from_params(p)
         self.welsch = params.loss.welsch
 
     @property
@@ -83,9 +81,9 @@ class ValidationRegistration:
     enters the estimate; it only scores it)."""
 
     def __init__(self, params: Params) -> None:
-        p, r = params.finetune.pipeline, params.finetune.validation.ransac
-        self.pipeline = WeightedPipeline(
-            p.temperature, r.threshold, r.confidence, r.max_iters, p.window, r.seed
+        p = params.finetune.pipeline
+        self.pipeline = WeightedPipeline.from_params(
+            p.temperature, p.window, params.finetune.validation.ransac
         )
         self.success_px = params.finetune.validation.success_px
 
