@@ -253,10 +253,16 @@ class TestBuildErrors:
             shutil.copytree(folder, dirs[method])
         return dirs
 
-    def test_missing_csv_names_the_file(self, study: Study, tmp_path: Path) -> None:
+    @pytest.mark.parametrize(
+        ("file", "message"),
+        [("features.csv", "result file not found"), ("method.json", "method status not found")],
+    )
+    def test_missing_file_names_the_file(
+        self, study: Study, tmp_path: Path, file: str, message: str
+    ) -> None:
         dirs = self._copy(study, tmp_path)
-        (dirs["sift"] / "features.csv").unlink()
-        with pytest.raises(ResultsError, match=r"sift/features\.csv: result file not found"):
+        (dirs["sift"] / file).unlink()
+        with pytest.raises(ResultsError, match=rf"sift/{file}: {message}"):
             build_database(tmp_path / "r.duckdb", dirs, study.params, "a", VIEWS)
 
     def test_bad_value_names_the_file(self, study: Study, tmp_path: Path) -> None:
@@ -292,12 +298,6 @@ class TestBuildErrors:
         dirs = self._copy(study, tmp_path)
         (dirs["sift"] / "method.json").write_text('{"not_run": "no weights"}')
         with pytest.raises(ResultsError, match="marked not run"):
-            build_database(tmp_path / "r.duckdb", dirs, study.params, "a", VIEWS)
-
-    def test_missing_status_names_the_file(self, study: Study, tmp_path: Path) -> None:
-        dirs = self._copy(study, tmp_path)
-        (dirs["sift"] / "method.json").unlink()
-        with pytest.raises(ResultsError, match=r"sift/method\.json: method status not found"):
             build_database(tmp_path / "r.duckdb", dirs, study.params, "a", VIEWS)
 
     def test_missing_views_name_the_file(self, study: Study, tmp_path: Path) -> None:

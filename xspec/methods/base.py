@@ -6,9 +6,11 @@ centres (see ``xspec.model.network``).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
+import cv2
 import numpy as np
 import torch
 
@@ -137,3 +139,29 @@ def check_detection(threshold: float, nms_radius: int, border: int, method: str)
     for key, value in (("nms_radius", nms_radius), ("border", border)):
         if isinstance(value, bool) or not isinstance(value, int) or value < 0:
             raise UserError(f"{method}: {key} must be an integer >= 0, got {value!r}")
+
+
+def opencv_detector(create: Callable[..., Any], options: dict[str, Any], method: str) -> Any:
+    """``create(**options)`` (e.g. ``cv2.SIFT_create``); UserError naming ``method`` if OpenCV
+    rejects the options."""
+    try:
+        return create(**options)
+    except cv2.error as err:
+        raise UserError(f"{method}: bad options {options}: {cv2_error_text(err)}") from err
+
+
+def opencv_features(
+    detector: Any, image: np.ndarray, method: str, dim: int, binary: bool = False
+) -> Features:
+    """``detector.detectAndCompute`` on the 8-bit image: (N, 2) keypoints ``k.pt``, scores the
+    responses, (N, dim) descriptors (float32, or uint8 packed bits when ``binary``)."""
+    gray = to_uint8(check_image(image, method))
+    keypoints, descriptors = detector.detectAndCompute(gray, None)
+    if not keypoints or descriptors is None:
+        return empty_features(dim, binary)
+    return Features(
+        keypoints=np.array([k.pt for k in keypoints], np.float32).reshape(-1, 2),
+        scores=np.array([k.response for k in keypoints], np.float32),
+        descriptors=np.asarray(descriptors, np.uint8 if binary else np.float32),
+        binary=binary,
+    )

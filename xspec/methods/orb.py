@@ -8,8 +8,7 @@ import cv2
 import numpy as np
 from pydantic import Field, NonNegativeInt, PositiveInt
 
-from xspec.errors import UserError
-from xspec.methods.base import Features, check_image, cv2_error_text, empty_features, to_uint8
+from xspec.methods.base import Features, opencv_detector, opencv_features
 from xspec.methods.registry import METHODS
 from xspec.registry import Settings
 
@@ -37,22 +36,9 @@ class Orb:
     name = "orb"
 
     def __init__(self, nfeatures: int = 2000, **options: Any) -> None:
-        options = {"nfeatures": nfeatures, **options}
-        try:
-            self.detector = cv2.ORB_create(**options)
-        except cv2.error as err:
-            raise UserError(f"orb: bad options {options}: {cv2_error_text(err)}") from err
-        self.options = options
+        self.options = {"nfeatures": nfeatures, **options}
+        self.detector = opencv_detector(cv2.ORB_create, self.options, self.name)
 
     def __call__(self, image: np.ndarray) -> Features:
         """(H, W) float32 in [0, 1] -> Features with (N, 32) uint8 descriptors, binary=True."""
-        gray = to_uint8(check_image(image, self.name))
-        keypoints, descriptors = self.detector.detectAndCompute(gray, None)
-        if not keypoints or descriptors is None:
-            return empty_features(BYTES, binary=True)
-        return Features(
-            keypoints=np.array([k.pt for k in keypoints], np.float32).reshape(-1, 2),
-            scores=np.array([k.response for k in keypoints], np.float32),
-            descriptors=np.asarray(descriptors, np.uint8),
-            binary=True,
-        )
+        return opencv_features(self.detector, image, self.name, BYTES, binary=True)

@@ -8,8 +8,7 @@ import cv2
 import numpy as np
 from pydantic import Field, NonNegativeInt, PositiveInt
 
-from xspec.errors import UserError
-from xspec.methods.base import Features, check_image, cv2_error_text, empty_features, to_uint8
+from xspec.methods.base import Features, opencv_detector, opencv_features
 from xspec.methods.registry import METHODS
 from xspec.registry import Settings
 
@@ -33,20 +32,9 @@ class Sift:
     name = "sift"
 
     def __init__(self, **options: Any) -> None:
-        try:
-            self.detector = cv2.SIFT_create(**options)
-        except cv2.error as err:
-            raise UserError(f"sift: bad options {options}: {cv2_error_text(err)}") from err
         self.options = options
+        self.detector = opencv_detector(cv2.SIFT_create, options, self.name)
 
     def __call__(self, image: np.ndarray) -> Features:
         """(H, W) float32 in [0, 1] -> Features with (N, 128) float32 descriptors."""
-        gray = to_uint8(check_image(image, self.name))
-        keypoints, descriptors = self.detector.detectAndCompute(gray, None)
-        if not keypoints:
-            return empty_features(DIM)
-        return Features(
-            keypoints=np.array([k.pt for k in keypoints], np.float32).reshape(-1, 2),
-            scores=np.array([k.response for k in keypoints], np.float32),
-            descriptors=np.asarray(descriptors, np.float32),
-        )
+        return opencv_features(self.detector, image, self.name, DIM)
