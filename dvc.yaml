@@ -1,13 +1,17 @@
-# The study as a graph. Each stage names its script, the library modules it runs, the params keys
-# it reads (so `dvc exp run -S key=value` reruns only what depends on that key), and its outputs.
+# The study as a graph. Each stage names its script, the library modules it runs (its import
+# closure inside xspec/, checked by tests/test_dvc_deps.py), the params keys it reads (so
+# `dvc exp run -S key=value` reruns only what depends on that key), and its outputs.
 stages:
   synthesize:
     cmd: python stages/synthesize.py --params params.yaml --out data/synthetic
     deps:
       - stages/synthesize.py
-      - xspec/data/synthetic
+      - xspec/__init__.py
+      - xspec/data/__init__.py
       - xspec/data/generate.py
       - xspec/data/hdf5.py
+      - xspec/data/synthetic
+      - xspec/errors.py
       - xspec/params.py
     params:
       - data.source
@@ -21,10 +25,14 @@ stages:
       --figure reports/figures/dataset_examples.png
     deps:
       - stages/split.py
-      - xspec/data/split.py
+      - xspec/__init__.py
+      - xspec/data/__init__.py
       - xspec/data/hdf5.py
-      - xspec/report/dataset_figure.py
+      - xspec/data/split.py
+      - xspec/errors.py
       - xspec/params.py
+      - xspec/report/__init__.py
+      - xspec/report/dataset_figure.py
       - ${data.train_images}
       - ${data.train_labels}
       - ${data.test_images}
@@ -46,25 +54,32 @@ stages:
         --live dvclive/pretrain/${key}
       deps:
         - stages/pretrain.py
-        - xspec/training/pretrain.py
-        - xspec/training/loop.py
+        - xspec/__init__.py
+        - xspec/data/__init__.py
+        - xspec/data/augment.py
+        - xspec/data/dataset.py
+        - xspec/data/hdf5.py
+        - xspec/data/homography.py
+        - xspec/data/split.py
+        - xspec/errors.py
+        - xspec/evaluation/__init__.py
+        - xspec/evaluation/metrics.py
+        - xspec/geometry.py
+        - xspec/model/__init__.py
+        - xspec/model/io.py
+        - xspec/model/network.py
+        - xspec/params.py
+        - xspec/training/__init__.py
         - xspec/training/checkpoint.py
         - xspec/training/device.py
         - xspec/training/distributed.py
         - xspec/training/early_stopping.py
         - xspec/training/live.py
+        - xspec/training/loop.py
+        - xspec/training/losses.py
+        - xspec/training/pretrain.py
         - xspec/training/sampler.py
         - xspec/training/validation.py
-        - xspec/training/losses.py
-        - xspec/evaluation/metrics.py
-        - xspec/geometry.py
-        - xspec/model/network.py
-        - xspec/model/io.py
-        - xspec/data/dataset.py
-        - xspec/data/homography.py
-        - xspec/data/augment.py
-        - xspec/data/hdf5.py
-        - xspec/params.py
         - data/split.json
         - ${data.train_images}
         - ${data.train_labels}
@@ -98,27 +113,30 @@ stages:
         --live dvclive/finetune/${key} --metrics metrics/finetune/${key}.json
       deps:
         - stages/finetune.py
-        - xspec/training/finetune.py
-        - xspec/training/pretrain.py
-        - xspec/training/loop.py
-        - xspec/training/checkpoint.py
-        - xspec/training/device.py
-        - xspec/training/distributed.py
-        - xspec/training/early_stopping.py
-        - xspec/training/live.py
-        - xspec/training/sampler.py
-        - xspec/training/validation.py
-        - xspec/training/losses.py
+        - xspec/__init__.py
+        - xspec/data/__init__.py
+        - xspec/data/augment.py
+        - xspec/data/dataset.py
+        - xspec/data/hdf5.py
+        - xspec/data/homography.py
+        - xspec/data/split.py
+        - xspec/errors.py
+        - xspec/evaluation/__init__.py
         - xspec/evaluation/metrics.py
         - xspec/geometry.py
-        - xspec/registration
-        - xspec/model/network.py
+        - xspec/model/__init__.py
         - xspec/model/io.py
-        - xspec/data/dataset.py
-        - xspec/data/homography.py
-        - xspec/data/augment.py
-        - xspec/data/hdf5.py
+        - xspec/model/network.py
         - xspec/params.py
+        - xspec/registration/__init__.py
+        - xspec/registration/estimate.py
+        - xspec/registration/extract.py
+        - xspec/registration/interface.py
+        - xspec/registration/match.py
+        - xspec/registration/pipelines.py
+        - xspec/registration/ransac.py
+        - xspec/registry.py
+        - xspec/training
         - data/split.json
         - models/pretrain/${item.init}.pt
         - ${data.train_images}
@@ -155,23 +173,26 @@ stages:
         --out results/predict/${key}
       deps:
         - stages/predict.py
+        - xspec/__init__.py
+        - xspec/data/__init__.py
+        - xspec/data/hdf5.py
+        - xspec/data/homography.py
+        - xspec/data/split.py
+        - xspec/errors.py
         - xspec/evaluation/__init__.py
-        - xspec/evaluation/protocol.py
-        - xspec/evaluation/predict.py
         - xspec/evaluation/metrics.py
+        - xspec/evaluation/predict.py
+        - xspec/evaluation/protocol.py
         - xspec/evaluation/results.py
-        - xspec/methods
-        - xspec/registration
-        - xspec/registry.py
         - xspec/geometry.py
-        - xspec/model/network.py
+        - xspec/methods
+        - xspec/model/__init__.py
         - xspec/model/fold.py
         - xspec/model/io.py
-        - xspec/data/homography.py
-        - xspec/data/hdf5.py
-        - xspec/data/split.py
+        - xspec/model/network.py
         - xspec/params.py
-        - xspec/errors.py
+        - xspec/registration
+        - xspec/registry.py
         - data/split.json
         - ${data.test_images}
         - ${item.source}
@@ -195,17 +216,22 @@ stages:
       --out results/score
     deps:
       - stages/score.py
+      - xspec/__init__.py
+      - xspec/data/__init__.py
+      - xspec/data/hdf5.py
+      - xspec/data/homography.py
+      - xspec/data/split.py
+      - xspec/errors.py
       - xspec/evaluation
+      - xspec/geometry.py
       - xspec/methods
+      - xspec/model/__init__.py
+      - xspec/model/fold.py
+      - xspec/model/io.py
+      - xspec/model/network.py
+      - xspec/params.py
       - xspec/registration
       - xspec/registry.py
-      - xspec/geometry.py
-      - xspec/model/network.py
-      - xspec/data/homography.py
-      - xspec/data/hdf5.py
-      - xspec/data/split.py
-      - xspec/params.py
-      - xspec/errors.py
       - results/predict
     params:
       - evaluate.thresholds
@@ -225,18 +251,33 @@ stages:
       --figures reports/figures --metrics metrics/report.json
     deps:
       - stages/report.py
-      - xspec/report
-      - xspec/evaluation
+      - xspec/__init__.py
+      - xspec/data/__init__.py
+      - xspec/data/hdf5.py
+      - xspec/data/homography.py
+      - xspec/data/split.py
+      - xspec/errors.py
+      - xspec/evaluation/__init__.py
+      - xspec/evaluation/metrics.py
+      - xspec/evaluation/predict.py
+      - xspec/evaluation/protocol.py
+      - xspec/evaluation/results.py
+      - xspec/geometry.py
       - xspec/methods
+      - xspec/model/__init__.py
+      - xspec/model/fold.py
+      - xspec/model/io.py
+      - xspec/model/network.py
+      - xspec/params.py
       - xspec/registration
       - xspec/registry.py
-      - xspec/geometry.py
-      - xspec/model/network.py
-      - xspec/data/homography.py
-      - xspec/data/hdf5.py
-      - xspec/data/split.py
-      - xspec/params.py
-      - xspec/errors.py
+      - xspec/report/__init__.py
+      - xspec/report/bootstrap.py
+      - xspec/report/figures.py
+      - xspec/report/formats.py
+      - xspec/report/overlays.py
+      - xspec/report/registration_figures.py
+      - xspec/report/tables.py
       - reports/sql
       - reports/paper_numbers.yaml
       - results/score
@@ -245,6 +286,7 @@ stages:
       - ${data.test_images}
     params:
       - evaluate
+      - report
     outs:
       - reports/results.duckdb:
           cache: false

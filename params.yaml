@@ -163,3 +163,6 @@ evaluate:
     transfer_frobenius: {kind: learned, source: models/finetune/transfer_frobenius.pt, pipelines: [weighted]}
     multipoint_t5e_3: {kind: learned, source: models/finetune/multipoint.pt, pipelines: [classical], options: {threshold: 0.005}}
     multipoint_t1_5e_3: {kind: learned, source: models/finetune/multipoint.pt, pipelines: [classical], options: {threshold: 0.0015}}
+
+report:
+  match_methods: [sift, transfer]   # reports/figures/matches.png: one row per method (classical)

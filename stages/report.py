@@ -38,10 +38,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--tables", required=True, help="the markdown tables to write")
     parser.add_argument("--figures", required=True, help="folder of the figures (PNG)")
     parser.add_argument("--metrics", required=True, help="headline metrics JSON (DVC metrics)")
-    parser.add_argument(
-        "--match-methods", default="sift,transfer",
-        help="comma-separated methods whose matches are drawn (classical pipeline)",
-    )  # fmt: skip
     args = parser.parse_args(argv)
     params = load_params(args.params)
 
@@ -73,7 +69,7 @@ def main(argv: list[str] | None = None) -> int:
         success_curves(con, figures / FIGURES[1])
         alignment_overlays(con, split.test.images, source, figures / FIGURES[2])
         matches_figure(
-            con, split.test.images, args.predictions, source, args.match_methods.split(","),
+            con, split.test.images, args.predictions, source, params.report.match_methods,
             figures / FIGURES[3],
         )  # fmt: skip
     finally:

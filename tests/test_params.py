@@ -44,6 +44,23 @@ class TestErrors:
         msg = self._error(tmp_path, raw)
         assert "split.val_fractoin" in msg and "unknown key" in msg and "0.3" in msg
 
+    def test_report_method_not_evaluated(self, tmp_path: Path, raw: dict) -> None:
+        raw["report"] = {"match_methods": ["sift", "surf"]}
+        msg = self._error(tmp_path, raw)
+        assert "report.match_methods" in msg and "['surf'] not in evaluate.methods" in msg
+
+    def test_method_option_unknown_or_mistyped(self, tmp_path: Path, raw: dict) -> None:
+        raw["evaluate"]["methods"]["sift"]["options"] = {"nfeature": 10}
+        assert "sift: bad options ['nfeature']" in self._error(tmp_path, raw)
+        raw["evaluate"]["methods"]["sift"]["options"] = {}
+        raw["evaluate"]["methods"]["multipoint"]["options"] = {"threshold": "abc"}
+        assert "learned: bad options ['threshold']" in self._error(tmp_path, raw)
+
+    def test_unknown_method_kind(self, tmp_path: Path, raw: dict) -> None:
+        raw["evaluate"]["methods"]["sift"]["kind"] = "surf"
+        msg = self._error(tmp_path, raw)
+        assert "evaluate.methods.sift" in msg and "kind 'surf'" in msg and "sift" in msg
+
     def test_unknown_section(self, tmp_path: Path, raw: dict) -> None:
         raw["pretrian"] = {"lr": 1}
         assert "pretrian: unknown key" in self._error(tmp_path, raw)

@@ -408,6 +408,13 @@ class EvaluateParams(Section):
     methods: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], EvaluateMethod]
 
 
+class ReportParams(Section):
+    """The report stage's choices that are not metrics (those are ``evaluate.thresholds``)."""
+
+    # The methods whose classical-pipeline matches reports/figures/matches.png draws, one row each.
+    match_methods: Annotated[list[str], Field(min_length=1)] = ["sift", "transfer"]
+
+
 class Params(Section):
     """The whole ``params.yaml``."""
 
@@ -420,6 +427,17 @@ class Params(Section):
     pretrain: PretrainParams
     finetune: FinetuneParams
     evaluate: EvaluateParams
+    report: ReportParams = ReportParams()
+
+    @model_validator(mode="after")
+    def _report_methods_exist(self) -> Params:
+        unknown = [m for m in self.report.match_methods if m not in self.evaluate.methods]
+        if unknown:
+            raise ValueError(
+                f"report.match_methods = {self.report.match_methods}: {unknown} not in "
+                f"evaluate.methods (it has {sorted(self.evaluate.methods)})"
+            )
+        return self
 
     @model_validator(mode="after")
     def _finetune_inits_exist(self) -> Params:
