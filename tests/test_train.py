@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -264,3 +265,84 @@ def test_kept_weights_stay_at_a_strictly_better_epoch(
     _fit_monitored(model, params, small_study, tmp_path, closeness, "val/closeness")
     kept = _weights(tmp_path / "best.pt")
     assert all(torch.equal(kept[k], v) for k, v in initial.items())
+
+
+class _Interrupted(Exception):
+    pass
+
+
+def _interrupt_after(loss_fn, calls: int):
+    """``loss_fn`` that raises after ``calls`` training calls (a kill mid-epoch, in-process)."""
+    count = {"n": 0}
+
+    def wrapped(model, batch):
+        if model.training:
+            count["n"] += 1
+            if count["n"] > calls:
+                raise _Interrupted
+        return loss_fn(model, batch)
+
+    return wrapped
+
+
+def _fit_to(params: Params, small_study: dict, run_dir: Path, loss_fn=None) -> FitResult:
+    split = read_split(small_study["split"])
+    torch.manual_seed(0)
+    model = MultiPoint(params.model.width, params.model.descriptor_dim)
+    return fit(
+        model,
+        loss_fn or PretrainLoss(params, "multipoint"),
+        training_pairs(split.train, params.augment, 0),
+        training_pairs(split.val, params.augment, 1),
+        params.pretrain.train,
+        Run({"test": "interrupt"}, run_dir / "c.ckpt", run_dir / "live", run_dir / "best.pt"),
+    )
+
+
+def _tsv(run_dir: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(run_dir)): p.read_text()
+        for p in sorted((run_dir / "live/plots").glob("**/*.tsv"))
+    }
+
+
+def test_interrupted_run_keeps_no_weights_then_resumes_with_whole_logs(
+    small_study: dict, tmp_path: Path, monkeypatch
+) -> None:
+    """Kept weights are written only by a finished run; a resumed run rebuilds the logs that
+    DVC deleted, equal to an uninterrupted run's; a finished checkpoint just writes outputs."""
+    monkeypatch.chdir(tmp_path)
+    params = load_params(_params_file(small_study, tmp_path, epochs=3, batch_size=2))
+    straight, killed = tmp_path / "straight", tmp_path / "killed"
+    _fit_to(params, small_study, straight)
+    batches = len(read_split(small_study["split"]).train.keys) // 2
+    with pytest.raises(_Interrupted):
+        loss = _interrupt_after(PretrainLoss(params, "multipoint"), batches + 1)
+        _fit_to(params, small_study, killed, loss)
+    assert not (killed / "best.pt").exists()  # the run did not finish
+    assert torch.load(killed / "c.ckpt", weights_only=False)["state"]["epoch"] == 1
+    shutil.rmtree(killed / "live")  # as DVC deletes a stage's outputs before it reruns it
+    result = _fit_to(params, small_study, killed)
+    assert result.epochs == 3 and result.steps == 3 * batches
+    a, b = _weights(straight / "best.pt"), _weights(killed / "best.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert _tsv(killed) == _tsv(straight) and _tsv(straight)
+    # Finished: no step is trained again, and the outputs come back from the checkpoint.
+    (killed / "best.pt").unlink()
+    shutil.rmtree(killed / "live")
+    never = _interrupt_after(PretrainLoss(params, "multipoint"), 0)
+    again = _fit_to(params, small_study, killed, never)
+    assert (again.epochs, again.steps) == (3, 3 * batches)
+    b = _weights(killed / "best.pt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    assert _tsv(killed) == _tsv(straight)
+
+
+def test_training_checkpoint_is_not_taken_for_weights(small_study: dict, tmp_path, monkeypatch):
+    from xspec.model.io import CheckpointError
+
+    monkeypatch.chdir(tmp_path)
+    params = load_params(_params_file(small_study, tmp_path, epochs=1, batch_size=2))
+    _fit_to(params, small_study, tmp_path)
+    with pytest.raises(CheckpointError, match="c.ckpt is a training checkpoint.*c.pt"):
+        load_model(tmp_path / "c.ckpt")

@@ -25,13 +25,18 @@ class CheckpointError(UserError, ValueError):
 def save_weights(path: str | Path, model: MultiPoint) -> None:
     """Write {"config": model.config, "state_dict": ...} to ``path`` via a temp file + os.replace,
     so a reader never sees a half-written file."""
+    save_state(path, model.config, model.state_dict())
+
+
+def save_state(path: str | Path, config: Mapping[str, Any], state_dict: Mapping[str, Any]) -> None:
+    """:func:`save_weights` of a network given by its ``config`` and ``state_dict``."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    state = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+    state = {k: v.detach().cpu() for k, v in state_dict.items()}
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:
-            torch.save({"config": dict(model.config), "state_dict": state}, f)
+            torch.save({"config": dict(config), "state_dict": state}, f)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -50,11 +55,26 @@ def load_model(path: str | Path, map_location: Any = "cpu") -> MultiPoint:
     try:
         checkpoint = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:
+        if _is_training_checkpoint(path):
+            raise CheckpointError(
+                f"{path} is a training checkpoint (optimiser and RNG states, for resuming); "
+                f"use the weights file its stage wrote (e.g. {path.with_suffix('.pt')})"
+            ) from err
         raise CheckpointError(f"{path} is not a readable torch checkpoint: {err}") from err
     model = model_from_checkpoint(checkpoint, name=str(path))
     if isinstance(map_location, (str, torch.device)):
         model = model.to(map_location)
     return model
+
+
+def _is_training_checkpoint(path: Path) -> bool:
+    """Whether ``path`` looks like a checkpoint of ``xspec.training.checkpoint``: it pickles RNG
+    states (numpy's, Python's), which ``weights_only`` loading refuses. Read without unpickling."""
+    try:
+        unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    except Exception:
+        return path.suffix == ".ckpt"
+    return any(name.startswith(("numpy.", "builtins.")) for name in unsafe)
 
 
 def model_from_checkpoint(checkpoint: Mapping[str, Any], name: str = "checkpoint") -> MultiPoint:

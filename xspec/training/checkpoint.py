@@ -1,7 +1,9 @@
 """The resumable checkpoint: model, optimiser, loop state and RNG states, written atomically.
 
 A checkpoint belongs to one run, named by the :func:`fingerprint` of what defines it; a
-checkpoint of another run, or of a finished one, is not resumed.
+checkpoint of another run is not resumed. It also holds the weights kept so far (the best epoch
+by the validation's monitor) and every logged number, so a resumed run rebuilds its logs and
+writes the kept weights only when it finishes, and a finished one just writes its outputs.
 """
 
 from __future__ import annotations
@@ -32,6 +34,16 @@ class TrainState:
     bad_epochs: int = 0  # epochs since it last improved
     finished: bool = False
     history: list[dict[str, float]] = field(default_factory=list)  # validation record per epoch
+    history_steps: list[int] = field(default_factory=list)  # the step each record was logged at
+    steps: list[dict[str, float]] = field(default_factory=list)  # the losses of every step
+
+
+@dataclass
+class Resumed:
+    """What :func:`try_resume` restored: the loop state and the kept weights (None if none)."""
+
+    state: TrainState
+    best: dict[str, torch.Tensor] | None
 
 
 def fingerprint(config: Mapping[str, Any]) -> str:
@@ -54,9 +66,15 @@ def _set_rng_states(states: Mapping[str, Any]) -> None:
 
 
 def save_checkpoint(
-    path: Path, model: nn.Module, optimizer: torch.optim.Optimizer, state: TrainState, run: str
+    path: Path,
+    model: nn.Module,
+    optimizer: torch.optim.Optimizer,
+    state: TrainState,
+    run: str,
+    best: Mapping[str, torch.Tensor] | None = None,
 ) -> None:
-    """Write the resumable checkpoint of run ``run`` atomically (temp file + rename).
+    """Write the resumable checkpoint of run ``run`` atomically (temp file + rename), with the
+    kept weights ``best`` (a state dict) if any.
 
     Its ``config`` is the network's (``model.config``), so :func:`xspec.model.io.load_model`
     reads the checkpoint as a model too.
@@ -72,6 +90,7 @@ def save_checkpoint(
             "state": state.__dict__,
             "rng": _rng_states(),
             "run": run,
+            "best": None if best is None else dict(best),
         },
         tmp,
     )
@@ -80,9 +99,9 @@ def save_checkpoint(
 
 def try_resume(
     path: Path, model: nn.Module, optimizer: torch.optim.Optimizer, run: str
-) -> TrainState | None:
-    """Load an unfinished checkpoint of run ``run`` into model, optimiser and the RNGs; None
-    (nothing loaded) for a missing, unreadable, finished or foreign checkpoint."""
+) -> Resumed | None:
+    """Load a checkpoint of run ``run`` (finished or not) into model, optimiser and the RNGs;
+    None (nothing loaded) for a missing, unreadable or foreign checkpoint."""
     if not path.is_file():
         return None
     try:
@@ -90,10 +109,10 @@ def try_resume(
     except Exception as err:  # a torn or foreign file: say so, start afresh
         print(f"ignoring unreadable checkpoint {path}: {err}")
         return None
-    state = TrainState(**ckpt["state"])
-    if ckpt.get("run") != run or state.finished:
+    if ckpt.get("run") != run:
         return None
+    state = TrainState(**ckpt["state"])
     unwrap(model).load_state_dict(ckpt["model"])
     optimizer.load_state_dict(ckpt["optimizer"])
     _set_rng_states(ckpt["rng"])
-    return state
+    return Resumed(state, ckpt.get("best"))

@@ -1,7 +1,10 @@
 """dvclive logs of a run: the losses of every step, the validation record of every epoch.
 
-Only rank 0 logs; on other ranks a :class:`TrainLog` does nothing. A resumed run first drops the
-rows logged after its checkpoint, so no step appears twice.
+Only rank 0 logs; on other ranks a :class:`TrainLog` does nothing. A resumed run rebuilds the
+logs from its checkpoint (every step's losses and every epoch's record are in the
+:class:`~xspec.training.checkpoint.TrainState`) before it goes on: DVC deletes a stage's
+outputs before it reruns it, so the logs of the interrupted run may be gone, and a resumed run's
+plots equal an uninterrupted run's.
 """
 
 from __future__ import annotations
@@ -15,19 +18,11 @@ from xspec.params import TrainParams
 from xspec.training.checkpoint import TrainState
 
 
-def truncate_live_logs(live_dir: Path, step: int) -> None:
-    """Drop dvclive rows logged at or after ``step``, so a resumed run does not repeat steps."""
-    for tsv in (live_dir / "plots").glob("**/*.tsv"):
-        lines = tsv.read_text().splitlines()
-        kept = [lines[0]] + [ln for ln in lines[1:] if int(ln.split("\t")[0]) < step]
-        tsv.write_text("\n".join(kept) + "\n")
-
-
 class TrainLog:
     """The dvclive folder ``live_dir`` of one run (``enabled`` False: no logging at all).
 
-    A fresh run (``state`` at epoch 0) starts the logs and records ``params``; a resumed one
-    continues them at ``state.step``.
+    It starts the logs and records ``params``; for a resumed ``state`` it then replays the
+    state's history up to ``state.step``.
     """
 
     def __init__(
@@ -38,23 +33,35 @@ class TrainLog:
             return
         from dvclive import Live
 
-        resume = state.epoch > 0
-        if resume:
-            truncate_live_logs(live_dir, state.step)
-        self.live = Live(str(live_dir), resume=resume, save_dvc_exp=False, dvcyaml=None)
+        self.live = Live(str(live_dir), resume=False, save_dvc_exp=False, dvcyaml=None)
+        self.live.log_params(params.model_dump())
+        self._replay(state)
+
+    def _replay(self, state: TrainState) -> None:
+        """Log the history of ``state`` in the order the run logged it: the untrained network's
+        record first, then each step's losses, each epoch's record after its last step."""
+        records = list(zip(state.history_steps, state.history, strict=True))
+        if records and records[0][1].get("epoch") == 0:
+            self.epoch(records.pop(0)[1], step=0, echo=False)
+        for step, losses in enumerate(state.steps):
+            self.live.step = step
+            for name, value in losses.items():
+                self.live.log_metric(f"train/{name}", value)
+            while records and records[0][0] == step:
+                self.epoch(records.pop(0)[1], step=step, echo=False)
         self.live.step = state.step
-        if not resume:
-            self.live.log_params(params.model_dump())
 
-    def step(self, losses: Mapping[str, Tensor]) -> None:
-        """The losses of one optimiser step, then on to the next step."""
+    def step(self, losses: Mapping[str, Tensor]) -> dict[str, float]:
+        """The losses of one optimiser step, then on to the next step; returns them as floats."""
+        values = {name: float(value.detach()) for name, value in losses.items()}
         if self.live is None:
-            return
-        for name, value in losses.items():
-            self.live.log_metric(f"train/{name}", float(value.detach()))
+            return values
+        for name, value in values.items():
+            self.live.log_metric(f"train/{name}", value)
         self.live.next_step()
+        return values
 
-    def epoch(self, record: Mapping[str, float], step: int) -> None:
+    def epoch(self, record: Mapping[str, float], step: int, echo: bool = True) -> None:
         """Validation numbers of one epoch, logged (and printed) at the step that ended it."""
         if self.live is None:
             return
@@ -62,7 +69,8 @@ class TrainLog:
         for name, value in record.items():
             self.live.log_metric(name, value)
         self.live.make_summary()
-        print("  ".join(f"{k} {v:.4g}" for k, v in record.items()))
+        if echo:
+            print("  ".join(f"{k} {v:.4g}" for k, v in record.items()))
 
     def set_step(self, step: int) -> None:
         """Continue the per-step logs at ``step`` (after an epoch's record)."""

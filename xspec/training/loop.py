@@ -25,7 +25,7 @@ import torch.distributed as dist
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from xspec.model.io import save_weights
+from xspec.model.io import save_state
 from xspec.model.network import MultiPoint
 from xspec.params import TrainParams
 from xspec.training.checkpoint import TrainState, fingerprint, save_checkpoint, try_resume
@@ -53,8 +53,8 @@ class Run:
             not resumed.
         checkpoint: the resumable checkpoint (a DVC ``persist: true`` out).
         live: the dvclive folder.
-        best: where the weights of the best epoch by the validation's monitor go (None: not
-            kept).
+        best: where the weights of the best epoch by the validation's monitor go when the run
+            finishes (None: not kept).
     """
 
     config: Mapping[str, Any]
@@ -102,9 +102,12 @@ def fit(
         model.to(memory_format=torch.channels_last)
     optimizer = torch.optim.Adam(model.parameters(), lr=params.lr)
     run_id = fingerprint(run.config)
-    state = try_resume(run.checkpoint, model, optimizer, run_id) or TrainState()
+    resumed = try_resume(run.checkpoint, model, optimizer, run_id)
+    state = resumed.state if resumed else TrainState()
+    kept = resumed.best if resumed else None  # the weights of the best epoch so far
     if state.epoch and ddp.main:
-        print(f"resuming {run.checkpoint} after epoch {state.epoch} (step {state.step})")
+        done = "finished" if state.finished else f"after epoch {state.epoch} (step {state.step})"
+        print(f"resuming {run.checkpoint} {done}")
     train_model = model
     if ddp.world > 1:
         train_model = wrap_ddp(model, device)
@@ -117,11 +120,13 @@ def fit(
     log = TrainLog(run.live, state, params, enabled=ddp.main)
     best = run.best if ddp.main else None
 
-    def judge(record: dict[str, float]) -> None:
+    def judge(record: dict[str, float], step: int) -> None:
         """The epoch's record into the history, the early-stopping state and the kept weights."""
+        nonlocal kept
         state.history.append(record)
+        state.history_steps.append(step)
         if validation.monitor.update(state, record) and best is not None:
-            save_weights(best, unwrap(model))
+            kept = {k: v.detach().cpu().clone() for k, v in unwrap(model).state_dict().items()}
 
     if state.epoch == 0 and state.step == 0:
         # The untrained network's validation numbers: the reference every epoch is judged by.
@@ -130,9 +135,9 @@ def fit(
             **validate(model, loss_fn, val_loader, val_set, device, params, validation),
         }
         log.epoch(record, step=0)
-        judge(record)
+        judge(record, step=0)
 
-    stopped = False
+    stopped = state.finished
     while state.epoch < params.epochs and not stopped:
         epoch = state.epoch
         sampler.set_epoch(epoch)
@@ -150,28 +155,30 @@ def fit(
             scaler.step(optimizer)
             scaler.update()
             state.step += 1
-            log.step(losses)
+            state.steps.append(log.step(losses))
             if ddp.main:
                 bar.set_postfix(loss=f"{float(losses['total'].detach()):.4f}")
         val = validate(model, loss_fn, val_loader, val_set, device, params, validation)
         barrier(ddp)
         state.epoch += 1
         record = {"epoch": state.epoch, **val}
-        judge(record)
+        judge(record, step=state.step - 1)
         stopped = should_stop(state, params.patience)
         state.finished = state.epoch >= params.epochs or stopped
         log.epoch(record, step=state.step - 1)
         if ddp.main:
             log.set_step(state.step)
-            save_checkpoint(run.checkpoint, model, optimizer, state, run_id)
+            save_checkpoint(run.checkpoint, model, optimizer, state, run_id, kept)
         if stopped and ddp.main:
             print(
                 f"early stop: {validation.monitor.name} did not improve for {params.patience} "
                 "epochs"
             )
     log.end()
+    if best is not None and kept is not None:  # only a finished run writes its kept weights
+        save_state(best, unwrap(model).config, kept)
     barrier(ddp)
-    return FitResult(state.epoch, state.step, state.history, stopped)
+    return FitResult(state.epoch, state.step, state.history, should_stop(state, params.patience))
 
 
 def _loaders(
