@@ -1,11 +1,12 @@
-"""The report: bootstrap intervals, markdown tables with the paper's numbers, headline metrics,
-`xspec query`, and the figures."""
+"""The report: Clopper–Pearson and paired-difference intervals, markdown tables with the paper's
+numbers, the paired differences, headline metrics, `xspec query`, and the figures."""
 
 from __future__ import annotations
 
 import csv
 import io
 import json
+import math
 from pathlib import Path
 
 import numpy as np
@@ -14,23 +15,35 @@ import torch
 
 from xspec.cli import main
 from xspec.data.hdf5 import PairWriter
-from xspec.evaluation.results import ResultsError, open_database
+from xspec.evaluation.results import ResultsError, build_database, open_database
+from xspec.evaluation.score import Rows, write_rows
 from xspec.model.io import save_weights
 from xspec.model.network import MultiPoint
-from xspec.report.bootstrap import bootstrap_ci
 from xspec.report.figures import ace_boxplot, success_curves
+from xspec.report.intervals import clopper_pearson, paired_difference
 from xspec.report.overlays import alignment_overlays, matches_figure, overlay
 from xspec.report.tables import (
+    NOT_EVALUATED,
     NOT_RUN,
     headline_metrics,
     load_paper,
+    paired_table,
     render_report,
-    success_intervals,
     write_report,
 )
 
 from .conftest import ROOT
-from .test_results import H_GT, PAIRS, SUCCESS, Study, make_study, records
+from .test_results import (
+    H_GT,
+    INF,
+    PAIRS,
+    SUCCESS,
+    VIEWS,
+    Study,
+    _registration,
+    make_study,
+    records,
+)
 
 PAPER = ROOT / "reports/paper_numbers.yaml"
 SQL = ROOT / "reports/sql"
@@ -76,33 +89,97 @@ def _write_predictions(study: Study, folder: Path) -> None:
                       ["classical"], [], not_run="no weights")  # fmt: skip
 
 
-class TestBootstrap:
-    def test_deterministic_and_contains_the_estimate(self) -> None:
-        success = np.random.default_rng(3).random(40) < 0.3
-        low, high = bootstrap_ci(success, seed=0)
-        assert (low, high) == bootstrap_ci(success, seed=0)
-        assert low <= success.mean() <= high and low < high
-        assert bootstrap_ci(success, seed=1) != (low, high)
+Z2 = 1.959963984540054**2  # z_{0.975} squared
 
-    def test_degenerate(self) -> None:
-        assert bootstrap_ci(np.zeros(10, bool), seed=0) == (0.0, 0.0)
-        assert all(np.isnan(bootstrap_ci(np.zeros(0, bool), seed=0)))
 
-    def test_level_widens(self) -> None:
-        success = np.arange(50) % 3 == 0
-        lo90, hi90 = bootstrap_ci(success, 0, level=0.9)
-        lo99, hi99 = bootstrap_ci(success, 0, level=0.99)
-        assert lo99 <= lo90 and hi90 <= hi99
+class TestClopperPearson:
+    def test_no_success_of_48(self) -> None:
+        low, high = clopper_pearson(0, 48)
+        assert low == 0.0
+        assert high == pytest.approx(1.0 - 0.025 ** (1 / 48), abs=1e-12)  # 0.07397...
+        assert f"{high:.4f}" == "0.0740"
+
+    def test_all_48(self) -> None:
+        low, high = clopper_pearson(48, 48)
+        assert high == 1.0 and low == pytest.approx(0.025 ** (1 / 48), abs=1e-12)  # 0.92603
+
+    def test_12_of_48(self) -> None:
+        # beta quantiles: Beta(12, 37) at 0.025 and Beta(13, 36) at 0.975
+        assert clopper_pearson(12, 48) == pytest.approx((0.136372, 0.395959), abs=1e-6)
+
+    def test_level_widens_and_bad_input(self) -> None:
+        lo90, hi90 = clopper_pearson(12, 48, level=0.9)
+        lo99, hi99 = clopper_pearson(12, 48, level=0.99)
+        assert lo99 < lo90 < 0.25 < hi90 < hi99
+        assert all(math.isnan(x) for x in clopper_pearson(0, 0))
+        with pytest.raises(ValueError, match="level"):
+            clopper_pearson(1, 4, level=1.0)
+
+
+def _outcomes(wins: int, losses: int, both: int, neither: int) -> tuple[np.ndarray, np.ndarray]:
+    """Paired outcomes (method, reference) with the given cells of the 2x2 table."""
+    method = [True] * wins + [False] * losses + [True] * both + [False] * neither
+    reference = [False] * wins + [True] * losses + [True] * both + [False] * neither
+    return np.array(method), np.array(reference)
+
+
+class TestPairedDifference:
+    def test_identical_methods(self) -> None:
+        success = np.arange(48) % 3 == 0
+        d = paired_difference(success, success)
+        assert (d.difference, d.wins, d.losses, d.pairs) == (0.0, 0, 0, 48)
+        # no discordant pair: +-z^2 / (n + z^2), not [0, 0]
+        assert d.low == pytest.approx(-Z2 / (48 + Z2), abs=1e-9)
+        assert d.high == pytest.approx(Z2 / (48 + Z2), abs=1e-9)  # 0.0741
+
+    def test_wins_on_every_pair(self) -> None:
+        d = paired_difference(np.ones(48, bool), np.zeros(48, bool))
+        assert (d.difference, d.high, d.wins, d.losses) == (1.0, 1.0, 48, 0)
+        assert d.low == pytest.approx((48 - Z2) / (48 + Z2), abs=1e-9)  # 0.852
+        mirrored = paired_difference(np.zeros(48, bool), np.ones(48, bool))
+        assert (mirrored.low, mirrored.high) == pytest.approx((-1.0, -d.low), abs=1e-9)
+
+    def test_worked_example(self) -> None:
+        # Bentur et al. (2009) airway data, the paired example of Fagerland, Lydersen and Laake
+        # (2014): 1 and 7 discordant pairs of 21; Tango's interval -0.517 to -0.026.
+        d = paired_difference(*_outcomes(wins=1, losses=7, both=1, neither=12))
+        assert d.difference == pytest.approx(-6 / 21)
+        assert (d.low, d.high) == pytest.approx((-0.517232, -0.026003), abs=1e-6)
+
+    def test_excludes_zero_where_mcnemar_rejects(self) -> None:
+        # McNemar's z = (w - l) / sqrt(w + l): 6 / sqrt(6) = 2.45 > 1.96; 4 / sqrt(6) = 1.63
+        assert paired_difference(*_outcomes(6, 0, 10, 32)).low > 0.0
+        d = paired_difference(*_outcomes(5, 1, 10, 32))
+        assert d.low < 0.0 < d.high and d.difference == pytest.approx(4 / 48)
+
+    def test_concordant_pairs_do_not_move_the_difference(self) -> None:
+        # same discordant pairs, different concordant ones: same difference, and the interval
+        # depends on n only
+        a = paired_difference(*_outcomes(3, 1, 0, 44))
+        b = paired_difference(*_outcomes(3, 1, 44, 0))
+        assert (a.difference, a.low, a.high) == pytest.approx((b.difference, b.low, b.high))
+
+    def test_bad_input(self) -> None:
+        with pytest.raises(ValueError, match="differ in length"):
+            paired_difference(np.ones(3, bool), np.ones(4, bool))
+        d = paired_difference(np.zeros(0, bool), np.zeros(0, bool))
+        assert d.pairs == 0 and math.isnan(d.difference) and math.isnan(d.low)
 
 
 class TestTables:
-    def test_intervals_of_every_success_rate(self, study: Study) -> None:
-        intervals = success_intervals(records(study.db, "pair_success.sql"), seed=0)
+    def test_clopper_pearson_in_table1(self, study: Study) -> None:
+        con = open_database(study.db)
+        try:
+            text = render_report(con, SQL, load_paper(PAPER))
+        finally:
+            con.close()
+        assert "Clopper–Pearson" in text and "bootstrap" not in text
+        lines = text.splitlines()
         for (method, pipeline), rates in SUCCESS.items():
-            for eps, rate in zip((2.0, 5.0, 10.0, 25.0), rates, strict=True):
-                low, high = intervals[(method, pipeline, eps)]
-                assert low <= rate <= high
-        assert not any(k[0] == "superpoint" for k in intervals)
+            row = next(line for line in lines if line.startswith(f"| {pipeline} | `{method}` |"))
+            for rate in rates:
+                low, high = clopper_pearson(round(rate * len(PAIRS)), len(PAIRS))
+                assert f" {rate:.3f} [{low:.3f}, {high:.3f}] |" in row
 
     def test_report_has_ours_paper_and_not_run(self, study: Study) -> None:
         con = open_database(study.db)
@@ -146,6 +223,108 @@ class TestTables:
         bad.write_text("label: x\n")
         with pytest.raises(ResultsError, match="paper.yaml: not a paper-numbers file"):
             load_paper(bad)
+
+
+# base's ACE per pair, beside test_results.ACE: success@2 = [F, T, F, F], @5..25 = [T, T, F, F]
+BASE_ACE = {"classical": [INF, INF, INF, INF], "weighted": [2.5, 1.0, INF, INF]}
+
+
+@pytest.fixture(scope="module")
+def paired_study(tmp_path_factory) -> Path:
+    """The hand-written study plus `base` (both pipelines, BASE_ACE) and `corner` (not run):
+    its database."""
+    root = tmp_path_factory.mktemp("paired")
+    study = make_study(root)
+    rows = Rows()
+    for pipeline, aces in BASE_ACE.items():
+        rows.registration += [
+            _registration("base", pipeline, p, a) for p, a in zip(PAIRS, aces, strict=True)
+        ]
+    dirs = {**study.dirs, "base": root / "results/base", "corner": root / "results/corner"}
+    write_rows(rows, dirs["base"])
+    write_rows(Rows(), dirs["corner"], "corner: no checkpoint")
+    db = root / "paired.duckdb"
+    build_database(db, dirs, study.params, "abc123", VIEWS)
+    return db
+
+
+class TestPairedDifferences:
+    def _rows(self, db: Path) -> dict[str, list[str]]:
+        text = paired_table(
+            records(db, "paired_comparisons.sql"), records(db, "pair_success.sql"),
+            [2.0, 5.0, 10.0, 25.0],
+        )  # fmt: skip
+        lines = text.splitlines()
+        assert lines[0] == (
+            "| pipeline | method − reference | pairs | Δ ACE < 2 px | Δ ACE < 5 px "
+            "| Δ ACE < 10 px | Δ ACE < 25 px |"
+        )
+        out = {}
+        for line in lines[2:]:
+            cells = [c.strip() for c in line.strip("|").split("|")]
+            out[f"{cells[0]} {cells[1]}"] = cells[2:]
+        return out
+
+    def test_comparisons_in_order(self, paired_study: Path) -> None:
+        assert list(self._rows(paired_study)) == [
+            "classical `superpoint` − `sift`",  # params order: superpoint, base, transfer
+            "classical `base` − `sift`",
+            "classical `transfer` − `sift`",
+            "weighted `transfer` − `base`",  # Table IV's order
+            "weighted `corner` − `base`",
+            "weighted `frobenius` − `base`",
+            "weighted `transfer_corner` − `base`",
+            "weighted `transfer_frobenius` − `base`",
+        ]
+
+    def test_differences_and_intervals(self, paired_study: Path) -> None:
+        rows = self._rows(paired_study)
+        # transfer [T, T, F, F] @2, [T, T, F, F] @5, [T, T, T, F] @10, all @25;
+        # sift [T, F, F, F] @2, [T, T, F, F] @5..25
+        assert rows["classical `transfer` − `sift`"] == [
+            "4",
+            "+0.250 [-0.362, +0.699] (1:0)",
+            "+0.000 [-0.490, +0.490] (0:0)",
+            "+0.250 [-0.362, +0.699] (1:0)",
+            "+0.500 [-0.235, +0.850] (2:0)",
+        ]
+        # base fails every classical pair: it loses wherever sift succeeds
+        assert rows["classical `base` − `sift`"][1:] == [
+            "-0.250 [-0.699, +0.362] (0:1)",
+            *["-0.500 [-0.850, +0.235] (0:2)"] * 3,
+        ]
+        # weighted: transfer [F, F, F, F] @2, [F, T, F, F] @5..25 against BASE_ACE's
+        assert rows["weighted `transfer` − `base`"][1:] == ["-0.250 [-0.699, +0.362] (0:1)"] * 4
+        assert rows["classical `base` − `sift`"][0] == "4"
+
+    def test_not_run_and_not_evaluated(self, paired_study: Path) -> None:
+        rows = self._rows(paired_study)
+        for key in ("classical `superpoint` − `sift`", "weighted `corner` − `base`"):
+            assert rows[key] == [NOT_RUN] * 5, key
+        for key in ("weighted `frobenius` − `base`", "weighted `transfer_frobenius` − `base`"):
+            assert rows[key] == [NOT_EVALUATED] * 5, key
+
+    def test_in_the_report(self, paired_study: Path) -> None:
+        con = open_database(paired_study)
+        try:
+            text = render_report(con, SQL, load_paper(PAPER))
+        finally:
+            con.close()
+        section = text[text.index("## Paired differences") : text.index("## Summary")]
+        assert "| weighted | `transfer` − `base` | 4 | -0.250 [-0.699, +0.362] (0:1) |" in section
+        assert "- `corner` not run: corner: no checkpoint" in section
+        assert "- `superpoint` not run: superpoint: no weights file given" in section
+        assert "Tango score interval" in section
+
+    def test_different_pairs_are_an_error(self, paired_study: Path) -> None:
+        pair_rows = [
+            r for r in records(paired_study, "pair_success.sql")
+            if not (r["method"] == "sift" and r["pair"] == PAIRS[0])
+        ]  # fmt: skip
+        with pytest.raises(
+            ResultsError, match=r"base - sift \(classical\): .*different test pairs"
+        ):
+            paired_table(records(paired_study, "paired_comparisons.sql"), pair_rows, [2.0])
 
 
 class TestQueryCommand:

@@ -1,5 +1,7 @@
--- Per-pair success, the input of the bootstrap confidence intervals: one row per method,
--- pipeline, eps (evaluate.thresholds.success_px) and test pair, pairs in key order.
+-- Per-pair success, the input of the paired differences (paired_comparisons.sql names the
+-- comparisons; xspec.report.intervals.paired_difference computes each difference and its
+-- interval): one row per method, pipeline, eps (evaluate.thresholds.success_px) and test pair,
+-- pairs in key order. A failed estimate is a failure.
 -- Columns: method, pipeline, eps, pair, success.
 WITH eps AS (
     SELECT unnest(CAST(params -> '$.evaluate.thresholds.success_px' AS DOUBLE[])) AS eps

@@ -1,11 +1,13 @@
 """The report's tables: SQL files under ``reports/sql/`` run on the results database, rendered
 to markdown with the paper's published numbers (real MultiPoint data) beside ours.
 
-Every table reads only the database (its ``runs.params`` gives the thresholds and the bootstrap
-seed), so ``xspec query "$(cat reports/sql/table1_success.sql)"`` shows the same numbers.
-Success rates carry 95 % percentile-bootstrap intervals over the test pairs
-(:func:`xspec.report.bootstrap.bootstrap_ci`, seeded by ``evaluate.seed``). A method that was
-not run reads "not run" in every cell, never a number.
+Every table reads only the database (its ``runs.params`` gives the thresholds), so
+``xspec query "$(cat reports/sql/table1_success.sql)"`` shows the same numbers. Success rates
+carry 95 % exact binomial (Clopper–Pearson) intervals over the test pairs
+(:func:`xspec.report.intervals.clopper_pearson`); the paired differences between methods
+(``paired_comparisons.sql`` names them, ``pair_success.sql`` gives the per-pair successes) carry
+Tango's score interval (:func:`xspec.report.intervals.paired_difference`). A method that was not
+run reads "not run" in every cell, never a number.
 """
 
 from __future__ import annotations
@@ -18,24 +20,21 @@ from pathlib import Path
 from typing import Any
 
 import duckdb
-import numpy as np
 import yaml
 
 from xspec.evaluation.results import QueryResult, ResultsError, query
-from xspec.report.bootstrap import LEVEL, RESAMPLES, bootstrap_ci
 from xspec.report.formats import markdown_table
+from xspec.report.intervals import LEVEL, Interval, clopper_pearson, paired_difference
 
 NOT_RUN = "not run"
 NOT_EVALUATED = "not evaluated"
 SQL_FILES = (
     "table1_success.sql", "pair_success.sql", "table2_features.sql", "table3_threshold.sql",
-    "table4_ablation.sql", "headline.sql",
+    "table4_ablation.sql", "paired_comparisons.sql", "headline.sql",
 )  # fmt: skip
 FEATURE_KEYS = ("n_keypoints", "repeatability", "matching_score", "mma", "map")
 FEATURE_HEADER = ("N_K", "Rep.", "M.Score", "MMA", "mAP")
 OURS = "ours"
-
-Interval = tuple[float, float]
 
 
 @dataclass(frozen=True)
@@ -89,30 +88,9 @@ def run_params(con: duckdb.DuckDBPyConnection) -> dict[str, Any]:
     return json.loads(rows[0][0])
 
 
-def success_intervals(
-    pair_rows: Sequence[dict[str, Any]], seed: int, resamples: int = RESAMPLES
-) -> dict[tuple[str, str, float], Interval]:
-    """Bootstrap intervals of the success rates.
-
-    Args:
-        pair_rows: rows of ``pair_success.sql`` (method, pipeline, eps, pair, success), pairs
-            in key order within each (method, pipeline, eps).
-        seed: the bootstrap seed.
-
-    Returns:
-        {(method, pipeline, eps): (low, high)}.
-    """
-    groups: dict[tuple[str, str, float], list[bool]] = {}
-    for r in pair_rows:
-        groups.setdefault((r["method"], r["pipeline"], float(r["eps"])), []).append(r["success"])
-    return {k: bootstrap_ci(np.array(v, bool), seed, resamples) for k, v in groups.items()}
-
-
-def _rate(value: float | None, interval: Interval | None) -> str:
-    if value is None:
-        return NOT_RUN
+def _rate(value: float, interval: Interval) -> str:
     text = f"{value:.3f}"
-    if interval is not None and all(math.isfinite(x) for x in interval):
+    if all(math.isfinite(x) for x in interval):
         text += f" [{interval[0]:.3f}, {interval[1]:.3f}]"
     return text
 
@@ -133,28 +111,24 @@ def _paper_success(row: dict[str, Any], paper: Paper, eps: Sequence[float]) -> l
 
 
 def _success_rows(
-    records: Sequence[dict[str, Any]], intervals: dict[tuple[str, str, float], Interval]
+    records: Sequence[dict[str, Any]],
 ) -> tuple[list[float], dict[tuple[str, str], dict[str, Any]]]:
-    """Long rows (pipeline, method, eps, pairs, success, not_run) -> (eps list, rows by
-    (pipeline, method) with the formatted ``cells`` by eps)."""
+    """Long rows (pipeline, method, eps, pairs, successes, success, not_run) -> (eps list, rows
+    by (pipeline, method) with the formatted ``cells`` by eps, each rate with its
+    Clopper–Pearson interval)."""
     eps = sorted({float(r["eps"]) for r in records})
     rows: dict[tuple[str, str], dict[str, Any]] = {}
     for r in records:
-        pipeline = r["pipeline"]
-        row = rows.setdefault((pipeline, r["method"]), {**r, "cells": {}})
-        key = (r["method"], pipeline, float(r["eps"]))
+        row = rows.setdefault((r["pipeline"], r["method"]), {**r, "cells": {}})
         ran = r["not_run"] is None and r["pairs"] > 0
-        row["cells"][float(r["eps"])] = _rate(r["success"] if ran else None, intervals.get(key))
+        cell = _rate(r["success"], clopper_pearson(r["successes"], r["pairs"])) if ran else NOT_RUN
+        row["cells"][float(r["eps"])] = cell
     return eps, rows
 
 
-def table1(
-    records: Sequence[dict[str, Any]],
-    intervals: dict[tuple[str, str, float], Interval],
-    paper: Paper,
-) -> str:
+def table1(records: Sequence[dict[str, Any]], paper: Paper) -> str:
     """Table I: registration success, every method and pipeline, our row then the paper's."""
-    eps, rows = _success_rows(records, intervals)
+    eps, rows = _success_rows(records)
     header = ["pipeline", "method", "numbers", "pairs", *(f"ACE < {e:g} px" for e in eps)]
     out: list[list[str]] = []
     paper_rows = {(p["pipeline"], p["method"]): p for p in paper.tables["table1"]}
@@ -222,13 +196,9 @@ def table3(records: Sequence[dict[str, Any]], paper: Paper) -> str:
     return markdown_table(header, out)
 
 
-def table4(
-    records: Sequence[dict[str, Any]],
-    intervals: dict[tuple[str, str, float], Interval],
-    paper: Paper,
-) -> str:
+def table4(records: Sequence[dict[str, Any]], paper: Paper) -> str:
     """Table IV: the loss ablation on the weighted pipeline, our row then the paper's."""
-    eps, rows = _success_rows(records, intervals)
+    eps, rows = _success_rows(records)
     paper_rows = {p["method"]: p for p in paper.tables["table4"]}
     header = ["losses", "numbers", "pairs", *(f"ACE < {e:g} px" for e in eps)]
     out: list[list[str]] = []
@@ -241,6 +211,89 @@ def table4(
                 [p["label"], paper.label, str(paper.test_pairs), *_paper_success(p, paper, eps)]
             )
     return markdown_table(header, out)
+
+
+PairKey = tuple[str, str, float]  # (method, pipeline, eps)
+
+
+def _pair_outcomes(pair_rows: Sequence[dict[str, Any]]) -> dict[PairKey, dict[str, bool]]:
+    """Rows of ``pair_success.sql`` -> {(method, pipeline, eps): {pair: success}}."""
+    out: dict[PairKey, dict[str, bool]] = {}
+    for r in pair_rows:
+        key = (r["method"], r["pipeline"], float(r["eps"]))
+        out.setdefault(key, {})[r["pair"]] = bool(r["success"])
+    return out
+
+
+def _difference_cell(
+    outcomes: dict[PairKey, dict[str, bool]], pipeline: str, method: str, reference: str, eps: float
+) -> tuple[int, str]:
+    """(pairs, formatted difference) of one comparison at one eps; the two methods must have
+    been scored on the same pairs."""
+    ours, theirs = outcomes[(method, pipeline, eps)], outcomes[(reference, pipeline, eps)]
+    if set(ours) != set(theirs):
+        raise ResultsError(
+            f"paired difference {method} - {reference} ({pipeline}): the two were scored on "
+            f"different test pairs ({len(ours)} and {len(theirs)} pairs, "
+            f"{len(set(ours) ^ set(theirs))} not in both)"
+        )
+    keys = sorted(ours)
+    d = paired_difference([ours[k] for k in keys], [theirs[k] for k in keys])
+    return d.pairs, f"{d.difference:+.3f} [{d.low:+.3f}, {d.high:+.3f}] ({d.wins}:{d.losses})"
+
+
+def paired_table(
+    comparisons: Sequence[dict[str, Any]], pair_rows: Sequence[dict[str, Any]], eps: Sequence[float]
+) -> str:
+    """The paired differences: per comparison (``paired_comparisons.sql``) and success
+    threshold, method minus reference with Tango's interval and the discordant counts.
+
+    Args:
+        comparisons: rows of ``paired_comparisons.sql``.
+        pair_rows: rows of ``pair_success.sql``.
+        eps: the success thresholds (``evaluate.thresholds.success_px``).
+    """
+    outcomes = _pair_outcomes(pair_rows)
+    header = ["pipeline", "method − reference", "pairs", *(f"Δ ACE < {e:g} px" for e in eps)]
+    out: list[list[str]] = []
+    for c in comparisons:
+        pipeline, method, reference = c["pipeline"], c["method"], c["reference"]
+        label = f"`{method}` − `{reference}`"
+        if not c["evaluated"]:
+            out.append([pipeline, label, NOT_EVALUATED, *[NOT_EVALUATED] * len(eps)])
+            continue
+        ran = (
+            c["method_not_run"] is None
+            and c["reference_not_run"] is None
+            and all((m, pipeline, float(e)) in outcomes for m in (method, reference) for e in eps)
+        )
+        if not ran:
+            out.append([pipeline, label, NOT_RUN, *[NOT_RUN] * len(eps)])
+            continue
+        cells = [_difference_cell(outcomes, pipeline, method, reference, float(e)) for e in eps]
+        out.append([pipeline, label, str(cells[0][0]), *(text for _, text in cells)])
+    return markdown_table(header, out)
+
+
+def _paired_notes(comparisons: Sequence[dict[str, Any]]) -> str:
+    notes: dict[str, str] = {}
+    for c in comparisons:
+        for side in ("method", "reference"):
+            if c[f"{side}_not_run"] is not None:
+                notes[c[side]] = c[f"{side}_not_run"]
+    return (
+        "".join(f"\n- `{m}` not run: {reason}" for m, reason in notes.items())
+        + "\n- Cells: success rate of the method minus that of the reference on the same test "
+        f"pairs, with its {LEVEL:.0%} Tango score interval for a paired difference "
+        "(`xspec.report.intervals.paired_difference`); (w:l) counts the discordant pairs, w "
+        "where the method succeeds and the reference fails, l the reverse, and the difference "
+        "is (w − l) / pairs. An interval excluding 0 is McNemar's (asymptotic) test rejecting "
+        f"equal success rates at the {1 - LEVEL:.0%} level. Each interval holds for its own "
+        "comparison (no adjustment for the number of comparisons).\n"
+        "- Comparisons (`reports/sql/paired_comparisons.sql`): each learned method (and "
+        "SuperPoint) minus `sift` on the classical pipeline; each Table IV variant minus `base` "
+        "(MultiPoint-W's losses) on the weighted pipeline."
+    )
 
 
 def headline_table(records: Sequence[dict[str, Any]]) -> str:
@@ -293,8 +346,8 @@ def _preamble(params: dict[str, Any], pairs: int, paper: Paper) -> str:
         "- Success: share of the test pairs with mean corner error (ACE) below ε px at "
         "512x640; a failed estimate counts as a failure. Thresholds ε = "
         f"{', '.join(f'{e:g}' for e in t['success_px'])} (`evaluate.thresholds.success_px`).\n"
-        f"- Brackets: {LEVEL:.0%} percentile-bootstrap interval over the test pairs "
-        f"({RESAMPLES} resamples, seed `evaluate.seed` = {ev['seed']}).\n"
+        f"- Brackets: {LEVEL:.0%} exact binomial (Clopper–Pearson) interval of the success rate "
+        "over the test pairs.\n"
         f"- Feature metrics: a match is correct within {t['correct_px']:g} px "
         f"(`evaluate.thresholds.correct_px`), a keypoint repeated within "
         f"{t['repeatability_px']:g} px (`evaluate.thresholds.repeatability_px`); mAP pools all "
@@ -311,19 +364,22 @@ def render_report(con: duckdb.DuckDBPyConnection, sql_dir: str | Path, paper: Pa
     sql_dir = Path(sql_dir)
     results = {name: _records(run_sql_file(con, sql_dir / name)) for name in SQL_FILES}
     params = run_params(con)
-    intervals = success_intervals(results["pair_success.sql"], int(params["evaluate"]["seed"]))
+    eps = [float(e) for e in params["evaluate"]["thresholds"]["success_px"]]
     t1 = results["table1_success.sql"]
     pairs = max((r["pairs"] for r in t1), default=0)
     sections = [
         _preamble(params, pairs, paper),
-        "## Table I: registration success\n\n" + table1(t1, intervals, paper)
+        "## Table I: registration success\n\n" + table1(t1, paper)
         + _not_run_notes(t1),
         "## Table II: feature metrics, classical pipeline\n\n"
         + table2(results["table2_features.sql"], paper),
         "## Table III: MultiPoint detection threshold, classical pipeline\n\n"
         + table3(results["table3_threshold.sql"], paper),
         "## Table IV: task-loss ablation, weighted pipeline\n\n"
-        + table4(results["table4_ablation.sql"], intervals, paper),
+        + table4(results["table4_ablation.sql"], paper),
+        "## Paired differences in success\n\n"
+        + paired_table(results["paired_comparisons.sql"], results["pair_success.sql"], eps)
+        + _paired_notes(results["paired_comparisons.sql"]),
         "## Summary per method and pipeline\n\n" + headline_table(results["headline.sql"]),
     ]  # fmt: skip
     return "\n".join(s.rstrip("\n") + "\n" for s in sections)
