@@ -272,9 +272,9 @@ stages:
       - xspec/registration
       - xspec/registry.py
       - xspec/report/__init__.py
-      - xspec/report/bootstrap.py
       - xspec/report/figures.py
       - xspec/report/formats.py
+      - xspec/report/intervals.py
       - xspec/report/overlays.py
       - xspec/report/registration_figures.py
       - xspec/report/tables.py
