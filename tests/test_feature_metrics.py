@@ -7,6 +7,7 @@ import pytest
 
 from xspec.evaluation.feature_metrics import (
     correct_matches,
+    correspondences,
     matching_score,
     mean_matching_accuracy,
     repeatability,
@@ -83,6 +84,40 @@ class TestCorrectMatches:
     def test_no_matches(self):
         out = correct_matches(np.zeros((2, 2)), np.zeros((2, 2)), np.zeros((0, 2)), np.eye(3))
         assert out.shape == (0,) and out.dtype == bool
+
+
+class TestCorrespondences:
+    def test_known_answer_both_directions(self):
+        """H doubles: s0 -> (20, 20) on t0; s1 -> (40, 20), 4 target px from t1; s2 -> (200,
+        200) far from every target point. Back in the source: t1 -> (22, 10), 2 px from s1."""
+        H = np.diag([2.0, 2.0, 1.0])
+        kp_s = np.array([[10.0, 10.0], [20.0, 10.0], [100.0, 100.0]])
+        kp_t = np.array([[20.0, 20.0], [44.0, 20.0]])
+        assert correspondences(kp_s, kp_t, H) == 1
+        assert correspondences(kp_s, kp_t, H, threshold=4.0) == 2
+        assert correspondences(kp_t, kp_s, np.linalg.inv(H)) == 2
+
+    def test_counts_outside_the_common_view_and_never_infinity(self):
+        """Every detection counts (as MultiPoint); a point sent to infinity never does."""
+        far = np.array([[500.0, 500.0]])
+        assert correspondences(far, far, np.eye(3)) == 1  # outside SIZE, still counted
+        H = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 0.0, 0.0]])  # x = 0 -> infinity
+        assert correspondences(np.array([[0.0, 5.0]]), np.array([[0.0, 5.0]]), H) == 0
+
+    def test_empty(self):
+        assert correspondences(np.zeros((0, 2)), _grid(), np.eye(3)) == 0
+        assert correspondences(_grid(), np.zeros((0, 2)), np.eye(3)) == 0
+
+    def test_a_correct_match_is_a_correspondence(self):
+        """Same threshold, same arithmetic: the source keypoint of every correct match counts."""
+        rng = np.random.default_rng(0)
+        kp_s, kp_t = rng.uniform(0, 100, (200, 2)), rng.uniform(0, 100, (200, 2))
+        H = np.array([[1.1, 0.05, 3.0], [-0.02, 0.9, -2.0], [1e-4, 2e-4, 1.0]])
+        matches = np.stack([np.arange(200), rng.permutation(200)], 1)
+        correct = correct_matches(kp_s, kp_t, matches, H, 10.0)
+        assert correct.any()
+        for i in matches[correct, 0]:
+            assert correspondences(kp_s[i : i + 1], kp_t, H, 10.0) == 1
 
 
 class TestMatchingScore:

@@ -1,9 +1,10 @@
 """Per-pair feature metrics of the classical pipeline, as SuperPoint and MultiPoint compute them.
 
-Per pair: repeatability, matching score, mean matching accuracy (MMA) and the correctness of
-each match. Aggregates over pairs (means, mAP of the matches ranked by descriptor distance,
-success rates of the ACE) are defined once, in SQL (``reports/sql/views.sql``). Every distance
-threshold is an argument.
+Per pair: repeatability, matching score, mean matching accuracy (MMA), the correctness of
+each match and the number of ground-truth correspondences (mAP's recall denominator).
+Aggregates over pairs (means, mAP of the matches ranked by descriptor distance, success rates of
+the ACE) are defined once, in SQL (``reports/sql/views.sql``). Every distance threshold is an
+argument.
 
 Definitions (source image s, target image t of the same size, ground truth H mapping s -> t):
 
@@ -13,14 +14,31 @@ Definitions (source image s, target image t of the same size, ground truth H map
 - **Repeatability** (SuperPoint's ``compute_repeatability``): a counted source keypoint is
   repeated if some target detection lies within ``threshold`` of ``H q_s``; a counted target
   keypoint is repeated if some warped source detection ``H q_s`` lies within ``threshold`` of
-  it. Both distances are measured in the target image, as SuperPoint does. Repeatability =
-  (repeated_s + repeated_t) / (counted_s + counted_t); nan if nothing is counted.
+  it. Both distances are measured in the target image, as SuperPoint does (MultiPoint's
+  ``compute_repeatability_multispectral`` measures the target keypoints' distances in the source
+  image instead). Repeatability = (repeated_s + repeated_t) / (counted_s + counted_t); nan if
+  nothing is counted.
 - **Correct match**: ``||H q_s - q_t|| <= threshold`` (target pixels).
 - **Matching score** (SuperPoint's ``compute_matching_score``, both directions averaged):
   ``(correct / counted_s + correct / counted_t) / 2``, i.e. correct matches divided by the
   detections in the shared view, averaged over the two images. With mutual nearest neighbours
-  the correct matches are the same in both directions.
+  and every error measured in target pixels (SuperPoint's frame) the correct matches are the
+  same in both directions; MultiPoint's m-score judges the target -> source direction in source
+  pixels (the ``correct_source`` of the score rows) instead.
 - **MMA**: correct / reported matches.
+- **Ground-truth correspondences** (MultiPoint's ``n_gt_optical`` / ``n_gt_thermal`` in
+  ``compute_descriptor_metrics``, ethz-asl/multipoint ``multipoint/utils/evaluation.py``):
+  for the direction s -> t, the source keypoints with some target detection within
+  ``threshold`` of ``H q_s`` (target pixels); for t -> s, the target keypoints with some source
+  detection within ``threshold`` of ``H^-1 q_t`` (source pixels). Every detection counts, with
+  no common-view filter (as MultiPoint): :func:`correspondences`.
+- **Correct match of the direction t -> s**: ``||H^-1 q_t - q_s|| <= threshold`` (source
+  pixels), i.e. :func:`correct_matches` with the images' roles swapped. A mutual nearest
+  neighbour is the same match, with the same descriptor distance, in both directions; only the
+  frame its error is measured in differs.
+- **mAP** (MultiPoint's): the area under the interpolated precision-recall curve of all matches
+  of the test set ranked by descriptor distance, recall over the ground-truth
+  correspondences, averaged over the two directions; defined in ``reports/sql/views.sql``.
 """
 
 from __future__ import annotations
@@ -162,3 +180,30 @@ def mean_matching_accuracy(correct: np.ndarray) -> float:
     """Correct / reported matches: (M,) bool -> float, nan if there is no match."""
     correct = np.asarray(correct, bool).reshape(-1)
     return float(correct.mean()) if len(correct) else float("nan")
+
+
+def correspondences(
+    kp_s: np.ndarray, kp_t: np.ndarray, H: np.ndarray, threshold: float = 3.0
+) -> int:
+    """Ground-truth correspondences of the direction s -> t: source keypoints with a target
+    detection within ``threshold`` of ``H q_s``.
+
+    MultiPoint's recall denominator of mAP (``n_gt_optical`` in ``compute_descriptor_metrics``
+    of ethz-asl/multipoint, ``multipoint/utils/evaluation.py``). Call it with the images'
+    roles swapped and ``H^-1`` for the direction t -> s.
+
+    Args:
+        kp_s: (N, 2) source keypoints (x, y).
+        kp_t: (K, 2) target keypoints (x, y).
+        H: (3, 3) ground truth source -> target.
+        threshold: largest distance in target pixels, the threshold of :func:`correct_matches`
+            (so a correct match's source keypoint is always a correspondence).
+
+    Returns:
+        The number of such source keypoints (any detection counts, in the common view or not;
+        a point ``H`` maps to infinity never does).
+    """
+    kp_s, kp_t = _points(kp_s, "kp_s"), _points(kp_t, "kp_t")
+    warped = transform_points_np(np.asarray(H, np.float64), kp_s)
+    with np.errstate(invalid="ignore"):
+        return int(np.count_nonzero(_nearest_distance(warped, kp_t) <= threshold))
