@@ -107,7 +107,10 @@ def test_thresholds_change_scores_not_predictions(setup, tmp_path: Path) -> None
     strict = score_file(
         path, params.thresholds.model_copy(update={"correct_px": 0.01}), tmp_path / "b"
     )
-    assert sum(m["correct"] for m in loose.matches) > sum(m["correct"] for m in strict.matches)
+    for key in ("correct", "correct_source"):
+        assert sum(m[key] for m in loose.matches) > sum(m[key] for m in strict.matches)
+    for key in ("n_gt_source", "n_gt_target"):  # mAP's recall denominators follow correct_px
+        assert sum(f[key] for f in loose.features) > sum(f[key] for f in strict.features)
     assert [r["ace"] for r in loose.registration] == [r["ace"] for r in strict.registration]
 
 

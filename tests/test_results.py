@@ -11,6 +11,7 @@ import duckdb
 import numpy as np
 import pytest
 
+from xspec.evaluation.predict import PairPrediction
 from xspec.evaluation.results import (
     FEATURES_CSV,
     MATCHES_CSV,
@@ -26,9 +27,12 @@ from xspec.evaluation.score import (
     MATCH_COLUMNS,
     REGISTRATION_COLUMNS,
     Rows,
+    score,
     write_rows,
 )
-from xspec.params import Params, validate_params
+from xspec.methods.base import Features
+from xspec.params import EvalThresholds, Params, validate_params
+from xspec.registration.interface import Estimate
 from xspec.report.tables import run_sql_file
 
 from .conftest import ROOT, tiny_params
@@ -60,7 +64,10 @@ class Study:
     dirs: dict[str, Path]
     params: Params
     db: Path
-    matches: dict[str, tuple[list[np.ndarray], list[np.ndarray]]]  # per pair distances, correct
+    # per method: per pair distances, correct (source -> target), correct_source (target ->
+    # source) and the ground-truth correspondences (n_gt_source, n_gt_target)
+    matches: dict[str, tuple[list[np.ndarray], list[np.ndarray], list[np.ndarray]]]
+    n_gt: dict[str, tuple[int, int]]
 
 
 def _h_est(ace: float) -> np.ndarray:
@@ -94,10 +101,10 @@ def _params(root: Path, checkpoint: Path | None) -> Params:
 def make_study(root: Path, checkpoint: Path | None = None) -> Study:
     """sift (classical), transfer (classical + weighted), superpoint (not run)."""
     rng = np.random.default_rng(0)
-    dirs, matches = {}, {}
+    dirs, matches, n_gt = {}, {}, {}
     for method in ("sift", "transfer", "superpoint"):
         rows = Rows()
-        dist_all, corr_all = [], []
+        dist_all, corr_all, corr_src_all, gt = [], [], [], [0, 0]
         for (m, pipeline), aces in ACE.items():
             if m == method:
                 rows.registration += [
@@ -105,39 +112,67 @@ def make_study(root: Path, checkpoint: Path | None = None) -> Study:
                 ]
         if method != "superpoint":
             for i, pair in enumerate(PAIRS):
-                rows.features.append(
-                    {"method": method, "pair": pair, "flight": "e01_noon",
-                     "n_keypoints": 100.0 + i, "repeatability": REPEATABILITY[method][i],
-                     "matching_score": 0.1, "mma": math.nan if i == 0 else 0.2}
-                )  # fmt: skip
                 n = 0 if i == 0 else 30
                 # integer distances: many ties, broken by file order as Python's stable sort
                 distance = rng.integers(0, 8, n).astype(float)
                 correct = rng.random(n) < 0.3
+                correct_source = correct ^ (rng.random(n) < 0.1)  # the frames disagree at times
+                gt_s, gt_t = 12 + int(correct.sum()), 15 + int(correct_source.sum())
+                gt[0] += gt_s
+                gt[1] += gt_t
+                rows.features.append(
+                    {"method": method, "pair": pair, "flight": "e01_noon",
+                     "n_keypoints": 100.0 + i, "repeatability": REPEATABILITY[method][i],
+                     "matching_score": 0.1, "mma": math.nan if i == 0 else 0.2,
+                     "n_gt_source": gt_s, "n_gt_target": gt_t}
+                )  # fmt: skip
                 dist_all.append(distance)
                 corr_all.append(correct)
+                corr_src_all.append(correct_source)
                 rows.matches += [
-                    {"method": method, "pair": pair, "distance": d, "correct": bool(c)}
-                    for d, c in zip(distance, correct, strict=True)
-                ]
+                    {"method": method, "pair": pair, "distance": d, "correct": bool(c),
+                     "correct_source": bool(cs)}
+                    for d, c, cs in zip(distance, correct, correct_source, strict=True)
+                ]  # fmt: skip
         not_run = "superpoint: no weights file given" if method == "superpoint" else ""
         dirs[method] = root / "results" / method
         write_rows(rows, dirs[method], not_run)
-        matches[method] = (dist_all, corr_all)
+        matches[method] = (dist_all, corr_all, corr_src_all)
+        n_gt[method] = (gt[0], gt[1])
     params = _params(root, checkpoint)
     db = root / "results.duckdb"
     build_database(db, dirs, params, "abc123", VIEWS)
-    return Study(root, dirs, params, db, matches)
+    return Study(root, dirs, params, db, matches, n_gt)
 
 
-def _reference_map(distances: list[np.ndarray], correct: list[np.ndarray]) -> float:
-    """The test's oracle of the views' mAP: all matches pooled, ranked by ascending distance
-    (ties in file order), sum of precision@k at the correct ones / number of correct."""
-    ranked = np.concatenate(correct)[np.argsort(np.concatenate(distances), kind="stable")]
-    if not ranked.any():
-        return 0.0
-    precision = np.cumsum(ranked) / np.arange(1, len(ranked) + 1)
-    return float(precision[ranked].sum() / ranked.sum())
+def _reference_ap(ranked: np.ndarray, n_gt: int) -> float:
+    """One direction's AP, step by step as MultiPoint's compute_descriptor_metrics and
+    compute_mAP (ethz-asl/multipoint, multipoint/utils/evaluation.py): ``ranked`` (M,) bool,
+    the correctness of the matches by ascending distance; precision-recall points with recall
+    over ``n_gt`` (0 / 0 reads 1, as their div0), the curve closed by (0, 0) and (1, 0),
+    precision interpolated as the maximum at any larger recall, area = sum of precision times
+    the recall steps."""
+    hits = np.cumsum(ranked)
+    recall = hits / n_gt if n_gt else np.where(hits == 0, 1.0, 0.0)
+    precision = hits / np.arange(1, len(ranked) + 1)
+    recall = np.concatenate([[0.0], recall, [1.0]])
+    precision = np.concatenate([[0.0], precision, [0.0]])
+    precision = np.maximum.accumulate(precision[::-1])[::-1]
+    return float(np.sum(precision[1:] * np.diff(recall)))
+
+
+def _reference_map(
+    distances: list[np.ndarray],
+    correct: list[np.ndarray],
+    correct_source: list[np.ndarray],
+    n_gt: tuple[int, int],
+) -> float:
+    """The test's oracle of the views' mAP: all pairs' matches pooled, ranked by ascending
+    distance (ties in file order), the mean of the two directions' AP."""
+    order = np.argsort(np.concatenate(distances), kind="stable")
+    ap_st = _reference_ap(np.concatenate(correct).astype(bool)[order], n_gt[0])
+    ap_ts = _reference_ap(np.concatenate(correct_source).astype(bool)[order], n_gt[1])
+    return (ap_st + ap_ts) / 2
 
 
 def _views_only() -> duckdb.DuckDBPyConnection:
@@ -187,7 +222,7 @@ class TestSchema:
                 "SELECT 'matches', count(*) FROM matches",
             )
         )
-        n_matches = sum(len(d) for ds, _ in study.matches.values() for d in ds)
+        n_matches = sum(len(d) for ds, *_ in study.matches.values() for d in ds)
         assert counts == {"registration": 12, "features": 8, "matches": n_matches}
 
 
@@ -341,55 +376,75 @@ class TestSql:
             assert got[key] == pytest.approx(expected)
         assert [r["eps"] for r in rows[:4]] == [2.0, 5.0, 10.0, 25.0]
 
-    def test_map_of_a_hand_computed_ranking(self, tmp_path: Path) -> None:
-        """Ranks by distance: correct, wrong, correct, wrong -> AP = (1/1 + 2/3) / 2."""
+    def test_map_of_a_hand_computed_ranking(self) -> None:
+        """Ranked by distance, source -> target: correct, wrong, correct, wrong of 4
+        correspondences: precision 1, 1/2, 2/3, 1/2 -> AP = (1 + 2/3) / 4; target -> source:
+        wrong, correct, correct, correct of 3: precision 0, 1/2, 2/3, 3/4, interpolated 3/4 at
+        ranks 2 and 3 -> AP = (3/4 + 3/4 + 3/4) / 3 = 3/4; mAP = (5/12 + 3/4) / 2 = 7/12."""
         con = _views_only()
         con.executemany(
-            "INSERT INTO matches VALUES ('m', 'p', ?, ?, ?)",
-            [(0.3, True, 0), (0.1, True, 1), (0.4, False, 2), (0.2, False, 3)],
-        )
-        con.execute("INSERT INTO features VALUES ('m', 'p', '', 10, 0.5, 0.1, 0.2)")
+            "INSERT INTO matches VALUES ('m', 'p', ?, ?, ?, ?)",
+            [(0.3, True, True, 0), (0.1, True, False, 1), (0.4, False, True, 2),
+             (0.2, False, True, 3)],
+        )  # fmt: skip
+        con.execute("INSERT INTO features VALUES ('m', 'p', '', 10, 0.5, 0.1, 0.2, 4, 3)")
         got = con.execute("SELECT map FROM method_features WHERE method = 'm'").fetchone()[0]
-        assert got == pytest.approx((1 + 2 / 3) / 2, abs=1e-12)
+        assert got == pytest.approx(7 / 12, abs=1e-12)
 
-    def test_map_without_correct_matches_is_zero_and_without_matches_null(self) -> None:
+    def test_map_without_correct_matches_or_without_matches_is_zero(self) -> None:
+        """MultiPoint's curve ends at (recall 1, precision 0): no correct match, no match at
+        all and no correspondence all give an area of 0."""
         con = _views_only()
         con.executemany(
-            "INSERT INTO matches VALUES ('wrong', 'p', ?, false, ?)", [(0.1, 0), (0.2, 1)]
+            "INSERT INTO matches VALUES ('wrong', 'p', ?, false, false, ?)", [(0.1, 0), (0.2, 1)]
         )
-        for method in ("wrong", "none"):
-            con.execute(f"INSERT INTO features VALUES ('{method}', 'p', '', 10, 0.5, 0.1, 0.2)")
+        for method, n_gt in (("wrong", 5), ("none", 5), ("empty", 0)):
+            con.execute(
+                f"INSERT INTO features VALUES ('{method}', 'p', '', 10, 0.5, 0.1, 0.2, "
+                f"{n_gt}, {n_gt})"
+            )
         got = dict(con.execute("SELECT method, map FROM method_features").fetchall())
-        assert got == {"wrong": 0.0, "none": None}
+        assert got == {"wrong": 0.0, "none": 0.0, "empty": 0.0}
 
     def test_map_equals_the_reference(self, study: Study) -> None:
         rows = {r["method"]: r for r in records(study.db, "table2_features.sql")}
         for method in ("sift", "transfer"):
-            distances, correct = study.matches[method]
             assert rows[method]["map"] == pytest.approx(
-                _reference_map(distances, correct), abs=1e-12
+                _reference_map(*study.matches[method], study.n_gt[method]), abs=1e-12
             )
             assert rows[method]["repeatability"] == pytest.approx(np.nanmean(REPEATABILITY[method]))
             assert rows[method]["mma"] == pytest.approx(0.2)  # NaN of a pair without matches
         assert rows["superpoint"]["map"] is None and rows["superpoint"]["pairs"] == 0
 
     @pytest.mark.parametrize("seed", [1, 2, 3])
-    def test_map_on_random_rankings(self, tmp_path: Path, seed: int) -> None:
-        """The mAP query of the SQL files on random ties agrees with the Python function."""
+    def test_map_on_random_rankings(self, seed: int) -> None:
+        """The view's mAP on random ties and three pairs agrees with the step-by-step oracle."""
         rng = np.random.default_rng(seed)
-        distance = rng.integers(0, 5, 500).astype(float)
-        correct = rng.random(500) < 0.2
         con = _views_only()
-        con.executemany(
-            "INSERT INTO matches VALUES ('m', 'p', ?, ?, ?)",
-            [
-                (float(d), bool(c), i)
-                for i, (d, c) in enumerate(zip(distance, correct, strict=True))
-            ],
-        )
-        con.execute("INSERT INTO features VALUES ('m', 'p', '', 10, 0.5, 0.1, 0.2)")
+        distances, correct, correct_source, n_gt, idx = [], [], [], [0, 0], 0
+        for pair in ("a", "b", "c"):
+            n = int(rng.integers(50, 200))
+            d = rng.integers(0, 5, n).astype(float)
+            c = rng.random(n) < 0.2
+            cs = c ^ (rng.random(n) < 0.1)
+            gt = (int(c.sum() + rng.integers(0, 40)), int(cs.sum() + rng.integers(0, 40)))
+            con.executemany(
+                f"INSERT INTO matches VALUES ('m', '{pair}', ?, ?, ?, ?)",
+                [(float(x), bool(y), bool(z), idx + i)
+                 for i, (x, y, z) in enumerate(zip(d, c, cs, strict=True))],
+            )  # fmt: skip
+            con.execute(
+                f"INSERT INTO features VALUES ('m', '{pair}', '', 10, 0.5, 0.1, 0.2, "
+                f"{gt[0]}, {gt[1]})"
+            )
+            idx += n
+            distances.append(d)
+            correct.append(c)
+            correct_source.append(cs)
+            n_gt = [n_gt[0] + gt[0], n_gt[1] + gt[1]]
         got = con.execute("SELECT map FROM method_features WHERE method = 'm'").fetchone()[0]
-        assert got == pytest.approx(_reference_map([distance], [correct]), abs=1e-12)
+        expected = _reference_map(distances, correct, correct_source, (n_gt[0], n_gt[1]))
+        assert got == pytest.approx(expected, abs=1e-12)
 
     def test_table4_and_headline(self, study: Study) -> None:
         t4 = records(study.db, "table4_ablation.sql")
@@ -416,3 +471,91 @@ class TestSql:
             ("multipoint", 1.5e-2), ("multipoint_t5e_3", 5e-3), ("multipoint_t1_5e_3", 1.5e-3),
         ]  # fmt: skip
         assert all(r["map"] == rows[0]["map"] and r["pairs"] == 4 for r in rows)
+
+
+def _prediction(
+    key: str, h: np.ndarray, kp_s: list, kp_t: list, matches: list[tuple[int, int, float]]
+) -> PairPrediction:
+    """A classical-pipeline prediction of one pair: keypoints, (source, target, distance)
+    matches in file order, the ground truth as the estimate."""
+
+    def features(kp: list) -> Features:
+        kp = np.array(kp, np.float32)
+        return Features(kp, np.ones(len(kp), np.float32), np.zeros((len(kp), 2), np.float32))
+
+    m = np.array([(s, t) for s, t, _ in matches], np.int64)
+    src, dst = np.array(kp_s, np.float32)[m[:, 0]], np.array(kp_t, np.float32)[m[:, 1]]
+    estimate = Estimate(
+        h, "", src, dst, np.ones(len(m), bool), m, np.array([d for *_, d in matches])
+    )
+    return PairPrediction(
+        key, "e01_noon", (128, 128), h, features(kp_s), features(kp_t),
+        {"classical": estimate}, seconds={"classical": 0.0},
+    )  # fmt: skip
+
+
+class TestMultiPointMap:
+    def test_hand_computed_keypoints_to_view(self, tmp_path: Path) -> None:
+        """Keypoints -> score -> CSV -> database -> method_features.map, worked out by hand.
+
+        correct_px = 3. Pair A: H = diag(2, 2, 1) (target = 2 x source), so an error of e
+        target px is e / 2 source px.
+          source s0 (10,10) s1 (20,10) s2 (10,30) s3 (30,30) s4 (40,40);
+          H s  ->   (20,20)    (40,20)    (20,60)    (60,60)    (80,80)
+          target t0 (20,20) t1 (44,20) t2 (20,62) t3 (80,80) t4 (100,10);
+          H^-1 t ->  (10,10)    (22,10)    (10,31)    (40,40)    (50,5).
+          Ground truth s -> t (a target detection within 3 px of H s): s0 (t0, 0 px),
+          s2 (t2, 2 px), s4 (t3, 0 px); not s1 (t1 is 4 px off), not s3 -> n_gt_source = 3.
+          t -> s (a source detection within 3 px of H^-1 t): t0 (s0), t1 (s1, 2 px),
+          t2 (s2, 1 px), t3 (s4); not t4 -> n_gt_target = 4.
+          Matches (s, t, distance): (s0,t0,0.1) correct both ways; (s1,t1,0.3) wrong s -> t
+          (4 target px) but correct t -> s (2 source px); (s2,t2,0.4) correct both;
+          (s3,t3,0.2) wrong both (28 and 14 px). s4 is a correspondence nobody matched.
+        Pair B: H = identity; source u0 (10,10) u1 (50,50), target v0 (10,11) v1 (70,70);
+          matches (u0,v0,0.35) correct both, (u1,v1,0.15) wrong both; n_gt = 1 each way.
+
+        Pooled ranking by distance: 0.1 A ok/ok, 0.15 B no/no, 0.2 A no/no, 0.3 A no/ok,
+        0.35 B ok/ok, 0.4 A ok/ok (s -> t / t -> s).
+          s -> t, N = 3 + 1 = 4: correct at ranks 1, 5, 6; precision@k = 1, 1/2, 1/3, 1/4,
+          2/5, 1/2; interpolated (max at a rank >= k): 1 at rank 1, 1/2 at 5 and 6;
+          AP = (1 + 1/2 + 1/2) / 4 = 1/2.
+          t -> s, N = 4 + 1 = 5: correct at 1, 4, 5, 6; precision 1, 1/2, 1/3, 1/2, 3/5, 2/3;
+          interpolated 1, then 2/3 at 4, 5 and 6; AP = (1 + 3 * 2/3) / 5 = 3/5.
+          mAP = (1/2 + 3/5) / 2 = 11/20.
+        What the other readings would give: the old view (s -> t, recall over the 3 correct
+        matches, no interpolation) (1 + 2/5 + 1/2) / 3 = 19/30; no interpolation
+        (0.475 + 0.553) / 2 = 0.514; per-pair APs averaged (0.5625 + 0.5) / 2 = 0.53125.
+        """
+        scale = np.diag([2.0, 2.0, 1.0])
+        pair_a = _prediction(
+            "e01_noon_00000", scale,
+            [(10, 10), (20, 10), (10, 30), (30, 30), (40, 40)],
+            [(20, 20), (44, 20), (20, 62), (80, 80), (100, 10)],
+            [(0, 0, 0.1), (1, 1, 0.3), (2, 2, 0.4), (3, 3, 0.2)],
+        )  # fmt: skip
+        pair_b = _prediction(
+            "e01_noon_00001", np.eye(3), [(10, 10), (50, 50)], [(10, 11), (70, 70)],
+            [(0, 0, 0.35), (1, 1, 0.15)],
+        )  # fmt: skip
+        rows = score("sift", [pair_a, pair_b], EvalThresholds(correct_px=3.0))
+        assert [(r["n_gt_source"], r["n_gt_target"]) for r in rows.features] == [(3, 4), (1, 1)]
+        assert [(m["correct"], m["correct_source"]) for m in rows.matches] == [
+            (True, True), (False, True), (True, True), (False, False),
+            (True, True), (False, False),
+        ]  # fmt: skip
+        write_rows(rows, tmp_path / "sift")
+        db = tmp_path / "r.duckdb"
+        build_database(db, {"sift": tmp_path / "sift"}, _params(tmp_path, None), "a", VIEWS)
+        (got,) = fetch(db, "SELECT map FROM method_features WHERE method = 'sift'")[0]
+        assert got == pytest.approx(11 / 20, abs=1e-12)
+
+    def test_threshold_is_correct_px(self) -> None:
+        """The correspondences and both correctness flags follow evaluate.thresholds.correct_px:
+        at 5 px pair A's s1 -> t1 (4 target px) is correct and s1 a correspondence."""
+        pair = _prediction(
+            "e01_noon_00000", np.diag([2.0, 2.0, 1.0]), [(10, 10), (20, 10)],
+            [(20, 20), (44, 20)], [(0, 0, 0.1), (1, 1, 0.3)],
+        )  # fmt: skip
+        rows = score("sift", [pair], EvalThresholds(correct_px=5.0, repeatability_px=1.0))
+        assert (rows.features[0]["n_gt_source"], rows.features[0]["n_gt_target"]) == (2, 2)
+        assert all(m["correct"] and m["correct_source"] for m in rows.matches)

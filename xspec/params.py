@@ -389,8 +389,11 @@ class EvalThresholds(Section):
         10.0,
         25.0,
     ]
-    correct_px: Annotated[float, Field(gt=0.0)] = 3.0  # a match or a repeated keypoint
-    repeatability_px: Annotated[float, Field(gt=0.0)] = 3.0
+    # A correct match (its error in the other image's pixels, each direction) and a ground-truth
+    # correspondence (a keypoint with a detection this close in the other image: mAP's recall
+    # denominator); one threshold for both, as MultiPoint's evaluation code.
+    correct_px: Annotated[float, Field(gt=0.0)] = 3.0
+    repeatability_px: Annotated[float, Field(gt=0.0)] = 3.0  # a repeated keypoint
 
 
 class EvaluateParams(Section):

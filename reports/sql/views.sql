@@ -1,32 +1,51 @@
 -- The views every table reads: each aggregate of the per-pair rows is defined here, once.
 -- build_database (xspec/evaluation/results.py) creates them in reports/results.duckdb.
 -- Per method: the classical pipeline's feature metrics (per-pair means over the pairs where they
--- are defined, as numpy's nanmean) and mAP: all matches of a method pooled into one ranking by
--- ascending descriptor distance (ties in file order, idx),
---   AP = sum over ranks k of precision@k * [match k correct] / (number of correct matches),
--- 0 when no match is correct, NULL without matches
--- (xspec.evaluation.feature_metrics.average_precision).
+-- are defined, as numpy's nanmean) and mAP as MultiPoint's evaluation code computes it
+-- (ethz-asl/multipoint, multipoint/utils/evaluation.py: compute_descriptor_metrics, compute_mAP),
+-- for each direction d of the two, source -> target (st) and target -> source (ts):
+--   all matches of all the method's pairs pooled into one ranking by ascending descriptor
+--   distance (ties in file order, idx; a mutual nearest neighbour is the same match with the
+--   same distance in both directions, so both share the ranking);
+--   correct_d: `correct` (error in target pixels) for st, `correct_source` (source pixels) ts;
+--   N_d: the ground-truth correspondences summed over the pairs (n_gt_source for st,
+--   n_gt_target for ts: keypoints with a detection of the other image within correct_px);
+--   precision@k = (correct_d among the first k) / k, recall@k = (correct_d among them) / N_d;
+--   interpolated precision p_d(k) = max over j >= k of precision@j;
+--   AP_d = sum over k of p_d(k) * (recall@k - recall@(k-1)) = sum of p_d(k) at the correct_d
+--   ranks / N_d, and 0 without a correct_d match (MultiPoint's curve ends at (recall 1,
+--   precision 0), so no match or no correspondence also gives 0);
+--   map = (AP_st + AP_ts) / 2, over every method with feature rows.
 CREATE VIEW method_features AS
 WITH ranked AS (
-    SELECT method, correct, sum(correct::INTEGER) OVER w AS hits, row_number() OVER w AS k
+    SELECT method, correct, correct_source, row_number() OVER w AS k,
+        sum(correct::INTEGER) OVER w AS hits_st, sum(correct_source::INTEGER) OVER w AS hits_ts
     FROM matches
     WINDOW w AS (PARTITION BY method ORDER BY distance, idx
                  ROWS BETWEEN UNBOUNDED PRECEDING AND CURRENT ROW)
 ),
-ap AS (
-    SELECT method,
-        CASE WHEN count_if(correct) = 0 THEN 0.0
-            ELSE sum(CASE WHEN correct THEN hits / k END) / count_if(correct) END AS map
-    FROM ranked GROUP BY method
+interpolated AS (
+    SELECT method, correct, correct_source,
+        max(hits_st / k) OVER v AS p_st, max(hits_ts / k) OVER v AS p_ts
+    FROM ranked
+    WINDOW v AS (PARTITION BY method ORDER BY k
+                 ROWS BETWEEN CURRENT ROW AND UNBOUNDED FOLLOWING)
+),
+area AS (
+    SELECT method, sum(CASE WHEN correct THEN p_st ELSE 0 END) AS area_st,
+        sum(CASE WHEN correct_source THEN p_ts ELSE 0 END) AS area_ts
+    FROM interpolated GROUP BY method
 ),
 per_pair AS (
     SELECT method, count(*) AS pairs, avg(n_keypoints) AS n_keypoints,
         avg(repeatability) AS repeatability, avg(matching_score) AS matching_score,
-        avg(mma) AS mma
+        avg(mma) AS mma, sum(n_gt_source) AS n_gt_st, sum(n_gt_target) AS n_gt_ts
     FROM features GROUP BY method
 )
-SELECT method, pairs, n_keypoints, repeatability, matching_score, mma, ap.map
-FROM per_pair LEFT JOIN ap USING (method);
+SELECT method, pairs, n_keypoints, repeatability, matching_score, mma,
+    (coalesce(area_st / nullif(n_gt_st, 0), 0.0)
+        + coalesce(area_ts / nullif(n_gt_ts, 0), 0.0)) / 2 AS map
+FROM per_pair LEFT JOIN area USING (method);
 -- Per method, pipeline of the method and eps of the run's evaluate.thresholds.success_px:
 -- success = share of the method's test pairs with ACE < eps px, a failed estimate counting as a
 -- failure (never dropped); a method that was not run has pairs = 0 and NULL success.

@@ -9,10 +9,15 @@ Tables (one row per ...):
   source -> target; ``h_est_*`` NULL for a failure).
 - ``features``: pair of a method on the classical pipeline. ``method, pair, flight``,
   ``n_keypoints`` (mean of the two images), ``repeatability, matching_score, mma`` (DOUBLE, NULL
-  where undefined, e.g. MMA without a match).
+  where undefined, e.g. MMA without a match), ``n_gt_source, n_gt_target`` (INTEGER, the
+  ground-truth correspondences of each direction: source keypoints with a target detection
+  within ``evaluate.thresholds.correct_px`` of ``H q_s``, target keypoints with a source
+  detection within it of ``H^-1 q_t``; mAP's recall denominators).
 - ``matches``: mutual-nearest-neighbour match of the classical pipeline. ``method, pair``,
-  ``distance`` (DOUBLE, L2 or Hamming bits), ``correct`` (BOOLEAN), ``idx`` (BIGINT, the match's
-  row number in its method's file, 0-based: the tie-break of the mAP ranking).
+  ``distance`` (DOUBLE, L2 or Hamming bits), ``correct`` (BOOLEAN, source -> target: ``||H q_s -
+  q_t|| <= correct_px`` in target pixels), ``correct_source`` (BOOLEAN, target -> source:
+  ``||H^-1 q_t - q_s|| <= correct_px`` in source pixels), ``idx`` (BIGINT, the match's row
+  number in its method's file, 0-based: the tie-break of the mAP ranking).
 - ``methods``: method of ``evaluate.methods`` that was given. ``method``, ``position`` (its
   place in params), ``kind, source``, ``pipelines`` (VARCHAR[]), ``options`` (JSON),
   ``threshold`` (DOUBLE, the learned detector's heatmap threshold, NULL for a baseline),
@@ -21,7 +26,9 @@ Views (their one definition is ``reports/sql/views.sql``, created by :func:`buil
 
 - ``method_features`` (a view): one row per method with classical features: ``pairs``,
   ``n_keypoints, repeatability, matching_score, mma`` (per-pair means over defined values) and
-  ``map`` (pooled over all the method's matches), the numbers of Tables II and III.
+  ``map`` (MultiPoint's: all the method's matches pooled, area under the interpolated
+  precision-recall curve with recall over the ground-truth correspondences, the mean of the two
+  directions), the numbers of Tables II and III.
 - ``method_success`` (a view): one row per method, pipeline of the method and success threshold
   ``eps`` of the run: ``pairs, successes, success`` (a failure counts as one), the numbers of
   Tables I and IV.
@@ -62,9 +69,11 @@ REGISTRATION_CSV: dict[str, str] = {
 FEATURES_CSV: dict[str, str] = {
     "method": "VARCHAR", "pair": "VARCHAR", "flight": "VARCHAR", "n_keypoints": "DOUBLE",
     "repeatability": "DOUBLE", "matching_score": "DOUBLE", "mma": "DOUBLE",
+    "n_gt_source": "INTEGER", "n_gt_target": "INTEGER",
 }  # fmt: skip
 MATCHES_CSV: dict[str, str] = {
     "method": "VARCHAR", "pair": "VARCHAR", "distance": "DOUBLE", "correct": "BOOLEAN",
+    "correct_source": "BOOLEAN",
 }  # fmt: skip
 
 SCHEMA = f"""
@@ -82,11 +91,12 @@ CREATE TABLE registration (
 );
 CREATE TABLE features (
     method VARCHAR NOT NULL, pair VARCHAR NOT NULL, flight VARCHAR, n_keypoints DOUBLE,
-    repeatability DOUBLE, matching_score DOUBLE, mma DOUBLE, PRIMARY KEY (method, pair)
+    repeatability DOUBLE, matching_score DOUBLE, mma DOUBLE, n_gt_source INTEGER NOT NULL,
+    n_gt_target INTEGER NOT NULL, PRIMARY KEY (method, pair)
 );
 CREATE TABLE matches (
     method VARCHAR NOT NULL, pair VARCHAR NOT NULL, distance DOUBLE, correct BOOLEAN NOT NULL,
-    idx BIGINT NOT NULL
+    correct_source BOOLEAN NOT NULL, idx BIGINT NOT NULL
 );
 """
 
@@ -111,9 +121,12 @@ _SELECT = {
         + ", ".join(
             _nan_to_null(c) for c in ("n_keypoints", "repeatability", "matching_score", "mma")
         )
-        + " FROM f"
+        + ", n_gt_source, n_gt_target FROM f"
     ),
-    "matches": ("SELECT method, pair, distance, correct, row_number() OVER () - 1 AS idx FROM f"),
+    "matches": (
+        "SELECT method, pair, distance, correct, correct_source, "
+        "row_number() OVER () - 1 AS idx FROM f"
+    ),
 }
 CSV_FILES: dict[str, tuple[str, dict[str, str]]] = {
     "registration": ("registration.csv", REGISTRATION_CSV),

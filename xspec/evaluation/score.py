@@ -7,8 +7,22 @@ mAP) is defined once, in SQL (``reports/sql/``).
 - ``registration``: one row per pair and pipeline: ACE (+inf for a failure), matches, inliers,
   reason, seconds, the ground-truth and estimated homographies.
 - ``features``: one row per pair of a method with discrete matches (the classical pipeline):
-  N_K, repeatability, matching score, MMA.
-- ``matches``: one row per discrete match: descriptor distance and correctness.
+  N_K, repeatability, matching score, MMA, and the ground-truth correspondences of each
+  direction (``n_gt_source``: source keypoints with a target detection within
+  ``thresholds.correct_px`` of ``H q_s``; ``n_gt_target``: target keypoints with a source
+  detection within it of ``H^-1 q_t``), mAP's recall denominators.
+- ``matches``: one row per discrete match: descriptor distance and correctness in each
+  direction: ``correct`` (source -> target, ``||H q_s - q_t|| <= correct_px`` in target
+  pixels) and ``correct_source`` (target -> source, ``||H^-1 q_t - q_s|| <= correct_px`` in
+  source pixels).
+
+mAP is MultiPoint's (``compute_descriptor_metrics`` in ethz-asl/multipoint,
+``multipoint/utils/evaluation.py``), which matches each pair twice, optical -> thermal and
+thermal -> optical, with OpenCV's cross-checked brute-force matcher. Cross-checked matches are
+the mutual nearest neighbours, so both directions hold the same matches with the same distances
+(the (source, target) pairs the predictions store); what differs per direction is the frame a
+match's error is measured in (``correct`` / ``correct_source``) and the recall denominator
+(``n_gt_source`` / ``n_gt_target``). ``reports/sql/views.sql`` ranks and averages them.
 """
 
 from __future__ import annotations
@@ -25,6 +39,7 @@ import torch
 
 from xspec.evaluation.feature_metrics import (
     correct_matches,
+    correspondences,
     matching_score,
     mean_matching_accuracy,
     repeatability,
@@ -41,8 +56,9 @@ REGISTRATION_COLUMNS = [
 ]  # fmt: skip
 FEATURE_COLUMNS = [
     "method", "pair", "flight", "n_keypoints", "repeatability", "matching_score", "mma",
+    "n_gt_source", "n_gt_target",
 ]  # fmt: skip
-MATCH_COLUMNS = ["method", "pair", "distance", "correct"]
+MATCH_COLUMNS = ["method", "pair", "distance", "correct", "correct_source"]
 STATUS = "method.json"
 
 
@@ -94,7 +110,11 @@ def _score_features(
     rows: Rows,
 ) -> None:
     kp_s, kp_t, h = p.source.keypoints, p.target.keypoints, p.homography_gt
-    correct = correct_matches(kp_s, kp_t, matches, h, thresholds.correct_px)
+    h_inv = np.linalg.inv(h)
+    px = thresholds.correct_px
+    matches = np.asarray(matches, np.int64).reshape(-1, 2)
+    correct = correct_matches(kp_s, kp_t, matches, h, px)  # source -> target, target pixels
+    correct_source = correct_matches(kp_t, kp_s, matches[:, ::-1], h_inv, px)  # source pixels
     inside_s, inside_t = shared_view(kp_s, kp_t, h, p.size)
     rows.features.append(
         {
@@ -103,12 +123,17 @@ def _score_features(
             "repeatability": repeatability(kp_s, kp_t, h, p.size, thresholds.repeatability_px),
             "matching_score": matching_score(correct, int(inside_s.sum()), int(inside_t.sum())),
             "mma": mean_matching_accuracy(correct),
+            "n_gt_source": correspondences(kp_s, kp_t, h, px),
+            "n_gt_target": correspondences(kp_t, kp_s, h_inv, px),
         }
     )  # fmt: skip
     rows.matches.extend(
-        {"method": method, "pair": p.key, "distance": float(d), "correct": bool(c)}
-        for d, c in zip(distances, correct, strict=True)
-    )
+        {
+            "method": method, "pair": p.key, "distance": float(d), "correct": bool(c),
+            "correct_source": bool(cs),
+        }
+        for d, c, cs in zip(distances, correct, correct_source, strict=True)
+    )  # fmt: skip
 
 
 def score(method: str, predictions: Iterable[PairPrediction], thresholds: EvalThresholds) -> Rows:
