@@ -70,7 +70,7 @@ def test_repro_writes_the_data_and_split(project: Path) -> None:
     assert len(split.train.keys) + len(split.val.keys) == n_train
     assert len(split.test.keys) == n_test
     assert not set(split.train.keys) & set(split.val.keys)
-    assert check_image_file(project / split.test.images, read_values=True) == split.test.keys
+    assert list(check_image_file(project / split.test.images, read_values=True)) == split.test.keys
     test_flights = {a["flight"] for a in read_attrs(project / split.test.images).values()}
     train_flights = {a["flight"] for a in read_attrs(project / split.train.images).values()}
     assert test_flights and train_flights and not test_flights & train_flights

@@ -52,7 +52,10 @@ class TestRoundTrip:
         assert [p.key for p in iter_pairs(tmp_path / "i.hdf5")] == ["a", "b"]
         assert read_attrs(tmp_path / "i.hdf5")["b"] == {"flight": "f1"}
         assert set(read_labels(tmp_path / "l.hdf5")) == {"a", "b"}
-        assert check_image_file(tmp_path / "i.hdf5", read_values=True) == ["a", "b"]
+        assert check_image_file(tmp_path / "i.hdf5", read_values=True) == {
+            "a": (12, 16),
+            "b": (12, 16),
+        }
 
     def test_uint8_is_scaled(self, tmp_path: Path) -> None:
         img = np.array([[0, 255], [51, 102]], dtype=np.uint8)
@@ -146,3 +149,15 @@ class TestErrors:
             w.write("y", np.zeros((4, 4)), np.zeros((4, 4)))
             with pytest.raises(DatasetError, match="'y' written twice"):
                 w.write("y", np.zeros((4, 4)), np.zeros((4, 4)))
+
+
+def test_truncated_file_is_one_error_naming_it(tmp_path: Path) -> None:
+    path = tmp_path / "t.hdf5"
+    with PairWriter(path) as w:
+        for i in range(3):
+            w.write(f"p{i}", np.full((64, 80), 0.5), np.full((64, 80), 0.25))
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    for call in (lambda: check_image_file(path, read_values=True), lambda: read_pair(path, "p2")):
+        with pytest.raises(DatasetError, match=r"t\.hdf5: (cannot read the HDF5 file|not an HDF5)"):
+            call()

@@ -142,3 +142,71 @@ class TestDvcStyleValues:
     def test_flight_hour_from_dvc_string(self, raw: dict) -> None:
         raw["synthesize"]["flights"][0]["hour"] = 1e01
         assert validate_params(raw).synthesize.flights[0].hour == 10.0
+
+
+class TestRejectedBeforeAnyWork:
+    """What params.yaml alone shows a stage would fail on, or would turn into NaN weights or
+    failure rows with exit 0, is an error of `load_params` naming the key."""
+
+    def _error(self, tmp_path: Path, raw: dict, text: str | None = None) -> str:
+        with pytest.raises(ParamsError) as info:
+            load_params(_write(tmp_path, raw, text))
+        return str(info.value)
+
+    @pytest.mark.parametrize(
+        ("section", "key", "value"),
+        [
+            (("loss", "descriptor"), "lambda_p", "1e999"),
+            (("loss", "detector_weights"), "keypoint", ".inf"),
+            (("finetune", "variants", "transfer", "loss"), "transfer", ".inf"),
+            (("loss",), "welsch", ".inf"),
+            (("augment", "photometric"), "contrast", "[0.3, .inf]"),
+        ],
+    )
+    def test_non_finite_numbers(
+        self, tmp_path: Path, raw: dict, section: tuple, key: str, value: str
+    ) -> None:
+        text = yaml.safe_dump(raw)
+        node = raw
+        for name in section:
+            node = node[name]
+        node[key] = "__X__"
+        text = yaml.safe_dump(raw).replace("__X__", value)
+        msg = self._error(tmp_path, raw, text)
+        assert ".".join((*section, key)) in msg and "finite" in msg, msg
+
+    def test_nan_method_threshold(self, tmp_path: Path, raw: dict) -> None:
+        raw["evaluate"]["methods"]["multipoint"]["options"] = {"threshold": "__X__"}
+        msg = self._error(tmp_path, raw, yaml.safe_dump(raw).replace("__X__", ".nan"))
+        assert "evaluate.methods.multipoint.options.threshold" in msg and "finite" in msg, msg
+
+    def test_finetune_window_must_divide_the_crop(self, tmp_path: Path, raw: dict) -> None:
+        raw["finetune"]["pipeline"]["window"] = 7
+        assert "finetune.pipeline.window = 7 must divide augment.crop" in self._error(tmp_path, raw)
+
+    def test_evaluation_window_must_divide_the_images(self, tmp_path: Path, raw: dict) -> None:
+        raw["evaluate"]["weighted"]["window"] = 10000
+        msg = self._error(tmp_path, raw)
+        assert "evaluate.weighted.window = 10000 must divide the 512 x 640 test images" in msg
+
+    def test_crop_larger_than_the_images(self, tmp_path: Path, raw: dict) -> None:
+        raw["synthesize"]["height"], raw["synthesize"]["width"] = 128, 160
+        msg = self._error(tmp_path, raw)
+        assert "augment.crop = [240, 320] is larger than the 128 x 160 images" in msg
+
+    def test_images_too_small_to_render(self, tmp_path: Path, raw: dict) -> None:
+        raw["synthesize"]["height"] = 16
+        msg = self._error(tmp_path, raw)
+        assert "synthesize.height = 16" in msg and "32" in msg
+
+    def test_no_method_to_evaluate(self, tmp_path: Path, raw: dict) -> None:
+        raw["evaluate"]["methods"] = {}
+        assert "evaluate.methods" in self._error(tmp_path, raw)
+
+    def test_duplicate_keys_name_the_key_and_both_lines(self, tmp_path: Path, raw: dict) -> None:
+        text = yaml.safe_dump(raw).replace("split:\n", "split:\n  seed: 5\n", 1)
+        lines = text.splitlines()
+        first = lines.index("split:") + 2  # the added seed: 1-based line of the key
+        second = next(i for i, ln in enumerate(lines) if ln == "  seed: 0" and i >= first) + 1
+        msg = self._error(tmp_path, raw, text)
+        assert f"duplicate key 'seed' on lines {first} and {second}" in msg, msg

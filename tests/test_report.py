@@ -356,6 +356,28 @@ class TestQueryCommand:
         err = capsys.readouterr().err
         assert err.startswith("error: query failed:") and "nope" in err
 
+    @pytest.mark.parametrize(
+        "sql",
+        [
+            "COPY (SELECT 42) TO '{tmp}/x.csv'",
+            "SELECT * FROM read_csv('/etc/passwd', sep=':', header=false)",
+            "SELECT * FROM read_text('/etc/passwd')",
+            "SELECT * FROM glob('/etc/*')",
+            "ATTACH '{tmp}/other.duckdb'",
+            "INSTALL httpfs",
+            "LOAD httpfs",
+            "SET enable_external_access = true",
+        ],
+    )
+    def test_query_reaches_nothing_but_the_database(
+        self, study: Study, tmp_path: Path, monkeypatch, capsys, sql: str
+    ) -> None:
+        monkeypatch.setenv("HOME", str(tmp_path))  # where INSTALL would put ~/.duckdb
+        code = main(["query", sql.format(tmp=tmp_path), "--db", str(study.db)])
+        err = capsys.readouterr().err
+        assert code == 2 and err.startswith("error: query failed:"), err
+        assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing written
+
     def test_read_only(self, study: Study, capsys) -> None:
         assert main(["query", "DELETE FROM registration", "--db", str(study.db)]) == 2
         assert "read-only" in capsys.readouterr().err

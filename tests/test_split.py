@@ -2,6 +2,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from xspec.data.hdf5 import DatasetError
@@ -65,6 +66,36 @@ class TestBuildSplit:
         data = _data(train, (tmp_path / "missing_test.hdf5", train[1]))
         with pytest.raises(DatasetError, match=r"missing_test\.hdf5: file not found"):
             build_split(data, SplitParams())
+
+    def test_bad_pixels_in_any_pair_are_named_before_training(self, write_dataset) -> None:
+        import h5py
+
+        train = write_dataset("train", 6)
+        with h5py.File(train[0], "r+") as f:  # the last pair, not one of the figure's examples
+            f["train_005/thermal"][2, 3] = np.nan
+        with pytest.raises(
+            DatasetError, match=r"train\.hdf5: group 'train_005': thermal holds NaN"
+        ):
+            build_split(_data(train, write_dataset("test", 2)), SplitParams())
+
+    def test_out_of_range_pixels_are_named(self, write_dataset) -> None:
+        import h5py
+
+        test = write_dataset("test", 3, seed=1)
+        with h5py.File(test[0], "r+") as f:
+            f["test_002/optical"][0, 0] = 1.5
+        with pytest.raises(DatasetError, match=r"test\.hdf5: group 'test_002': optical values"):
+            build_split(_data(write_dataset("train", 4), test), SplitParams())
+
+    def test_keypoints_outside_the_image_are_named(self, write_dataset) -> None:
+        import h5py
+
+        train = write_dataset("train", 4)  # 16 x 24 images
+        with h5py.File(train[1], "r+") as f:
+            del f["train_003/keypoints"]
+            f["train_003/keypoints"] = np.array([[3, 4], [16, 2]], np.int64)
+        with pytest.raises(DatasetError, match=r"group 'train_003': keypoints reach .* 16 x 24"):
+            build_split(_data(train, write_dataset("test", 2)), SplitParams())
 
     def test_train_file_as_test_file(self, write_dataset) -> None:
         train = write_dataset("train", 4)

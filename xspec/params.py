@@ -26,6 +26,8 @@ Seed = Annotated[int, Field(ge=0, lt=2**63)]
 
 # Where the synthesize stage writes, and so where the graph reads when `data.source: synthetic`.
 SYNTHETIC_DIR = "data/synthetic"
+MIN_RENDER = 32  # the smallest side the synthetic renderer draws a scene in
+MULTIPOINT_SIZE = (512, 640)  # (H, W) of the real MultiPoint images
 SYNTHETIC_FILES = {
     "train_images": f"{SYNTHETIC_DIR}/training.hdf5",
     "train_labels": f"{SYNTHETIC_DIR}/training_labels.hdf5",
@@ -39,9 +41,10 @@ class ParamsError(UserError):
 
 
 class Section(BaseModel):
-    """Base of every params section: unknown keys are errors, values are immutable."""
+    """Base of every params section: unknown keys and non-finite numbers (``.inf``, ``.nan``,
+    ``1e999``) are errors, values are immutable."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class DataParams(Section):
@@ -85,8 +88,9 @@ class SynthesizeParams(Section):
     """The embedded synthetic cross-spectral dataset (MultiPoint layout, MultiPoint image size)."""
 
     seed: Seed = 0
-    height: PositiveInt = 512
-    width: PositiveInt = 640
+    # The renderer needs at least 32x32 pixels (xspec.data.synthetic.render.render_pair).
+    height: Annotated[int, Field(ge=MIN_RENDER)] = 512
+    width: Annotated[int, Field(ge=MIN_RENDER)] = 640
     flights: list[FlightParams]
 
     @model_validator(mode="after")
@@ -408,7 +412,10 @@ class EvaluateParams(Section):
     classical: RansacParams = RansacParams()
     weighted: WeightedEvalParams = WeightedEvalParams()
     thresholds: EvalThresholds = EvalThresholds()
-    methods: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], EvaluateMethod]
+    methods: Annotated[
+        dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], EvaluateMethod],
+        Field(min_length=1),
+    ]
 
 
 class ReportParams(Section):
@@ -431,6 +438,37 @@ class Params(Section):
     finetune: FinetuneParams
     evaluate: EvaluateParams
     report: ReportParams = ReportParams()
+
+    def image_size(self) -> tuple[int, int]:
+        """(H, W) of the study's images: the synthesized size, or the MultiPoint data's."""
+        if self.data.source == "synthetic":
+            return self.synthesize.height, self.synthesize.width
+        return MULTIPOINT_SIZE
+
+    @model_validator(mode="after")
+    def _sizes_fit(self) -> Params:
+        """What params alone show a stage would fail on (or turn into failure rows)."""
+        h, w = self.image_size()
+        crop = self.augment.crop
+        if crop[0] > h or crop[1] > w:
+            raise ValueError(
+                f"augment.crop = {list(crop)} is larger than the {h} x {w} images"
+                + (" (synthesize.height, synthesize.width)" if self.data.source == "synthetic"
+                   else " of the MultiPoint data")
+            )  # fmt: skip
+        window = self.finetune.pipeline.window
+        if crop[0] % window or crop[1] % window:
+            raise ValueError(
+                f"finetune.pipeline.window = {window} must divide augment.crop = {list(crop)} "
+                "(keypoints are extracted in non-overlapping windows)"
+            )
+        window = self.evaluate.weighted.window
+        if h % window or w % window:
+            raise ValueError(
+                f"evaluate.weighted.window = {window} must divide the {h} x {w} test images "
+                "(keypoints are extracted in non-overlapping windows)"
+            )
+        return self
 
     @model_validator(mode="after")
     def _report_methods_exist(self) -> Params:
@@ -455,8 +493,22 @@ class Params(Section):
 
 # PyYAML follows YAML 1.1, where `1e-05` (no dot, as `dvc exp run -S` writes it) is a string.
 # DVC itself reads YAML 1.2; resolve floats the 1.2 way so both agree.
+class _DuplicateKey(yaml.YAMLError):
+    """A mapping with the same key twice (DVC rejects such a file; PyYAML keeps the last)."""
+
+
 class _Loader(yaml.SafeLoader):
-    pass
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen: dict[Any, int] = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=True)
+            line = key_node.start_mark.line + 1
+            if key in seen:
+                raise _DuplicateKey(
+                    f"duplicate key {key!r} on lines {seen[key]} and {line} (DVC rejects it)"
+                )
+            seen[key] = line
+        return super().construct_mapping(node, deep=deep)
 
 
 _Loader.yaml_implicit_resolvers = {
@@ -481,6 +533,8 @@ def read_yaml(path: str | Path) -> Any:
         raise ParamsError(f"{path}: params file not found")
     try:
         return yaml.load(path.read_text(), Loader=_Loader)  # noqa: S506 - SafeLoader subclass
+    except _DuplicateKey as err:
+        raise ParamsError(f"{path}: {err}") from err
     except yaml.YAMLError as err:
         raise ParamsError(f"{path}: not valid YAML: {err}") from err
 

@@ -13,12 +13,14 @@ Every layout problem raises :class:`DatasetError` naming the file and the group.
 
 from __future__ import annotations
 
+import contextlib
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
 import numpy as np
+from tqdm import tqdm
 
 from xspec.errors import UserError
 
@@ -46,14 +48,23 @@ class ImagePair:
     attrs: dict[str, object] = field(default_factory=dict)
 
 
-def _open(path: str | Path, mode: str = "r") -> h5py.File:
+@contextlib.contextmanager
+def _open(path: str | Path, mode: str = "r") -> Iterator[h5py.File]:
+    """The file, open; a missing, non-HDF5, truncated or damaged file (found on opening or on
+    any read inside the block) is one DatasetError naming it."""
     path = Path(path)
     if mode == "r":
         if not path.is_file():
             raise DatasetError(f"{path}: file not found")
         if not h5py.is_hdf5(path):
             raise DatasetError(f"{path}: not an HDF5 file")
-    return h5py.File(path, mode)
+    try:
+        with h5py.File(path, mode) as f:
+            yield f
+    except OSError as err:  # h5py's error for a truncated or corrupt file
+        raise DatasetError(
+            f"{path}: cannot read the HDF5 file (truncated or damaged?): {err}"
+        ) from err
 
 
 def _check_meta(data: np.ndarray | h5py.Dataset, path: Path, group: str, name: str) -> None:
@@ -142,19 +153,24 @@ def read_attrs(path: str | Path) -> dict[str, dict[str, object]]:
         return {k: _attrs(g) for k, g in f.items()}
 
 
-def check_image_file(path: str | Path, read_values: bool = False) -> list[str]:
-    """Check the layout of every group of an image file and return its keys, sorted.
+def check_image_file(
+    path: str | Path, read_values: bool = False, progress: bool = False
+) -> dict[str, tuple[int, int]]:
+    """Check every group of an image file; return each key's (H, W), keys sorted.
 
     Checks groups, the presence, rank, dtype and shapes of ``optical`` and ``thermal`` from the
     metadata alone, which is cheap even for the 36 GB real files; ``read_values`` also reads every
-    image to check its value range (every read does that too).
+    image, one pair at a time, to check that its values are finite and in [0, 1] (``progress``:
+    with a progress bar).
     """
     path = Path(path)
     with _open(path) as f:
         keys = sorted(f.keys())
         if not keys:
             raise DatasetError(f"{path}: holds no pair groups")
-        for key in keys:
+        sizes = {}
+        bar = tqdm(keys, desc=f"check {path.name}", unit="pair", disable=not progress)
+        for key in bar:
             group = f[key]
             if not isinstance(group, h5py.Group):
                 raise DatasetError(
@@ -173,7 +189,27 @@ def check_image_file(path: str | Path, read_values: bool = False) -> list[str]:
                 )
             if read_values:
                 _read_group(f, path, key)
-    return keys
+            sizes[key] = shapes[0]
+    return sizes
+
+
+def check_label_ranges(
+    path: str | Path, sizes: Mapping[str, tuple[int, int]], progress: bool = False
+) -> None:
+    """Every pair of ``sizes`` has keypoints in the label file ``path``, each inside its
+    (H, W) image; a DatasetError names the file and the group otherwise."""
+    path = Path(path)
+    with _open(path) as f:
+        for key in tqdm(sizes, desc=f"check {path.name}", unit="pair", disable=not progress):
+            if key not in f or "keypoints" not in f[key]:
+                raise DatasetError(f"{path}: group {key!r} has no 'keypoints' dataset")
+            kp = _check_keypoints(f[key]["keypoints"][()], path, key)
+            h, w = sizes[key]
+            if kp.size and (kp[:, 0].max() >= h or kp[:, 1].max() >= w):
+                raise DatasetError(
+                    f"{path}: group {key!r}: keypoints reach (row, col) = "
+                    f"({int(kp[:, 0].max())}, {int(kp[:, 1].max())}), outside its {h} x {w} image"
+                )
 
 
 def _check_keypoints(kp: np.ndarray, path: Path, key: str) -> np.ndarray:

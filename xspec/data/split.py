@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from xspec.data.hdf5 import DatasetError, check_image_file, list_keys
+from xspec.data.hdf5 import DatasetError, check_image_file, check_label_ranges, list_keys
 from xspec.params import DataParams, SplitParams
 
 
@@ -62,17 +62,25 @@ def build_split(data: DataParams, params: SplitParams) -> Split:
             f"data.train_images and data.test_images are the same file {data.train_images!r}: "
             "the test pairs must be held out"
         )
-    train_keys = check_image_file(data.train_images)
-    test_keys = check_image_file(data.test_images)
+    # Layout first (metadata only, cheap), then every value, before any training reads one.
+    check_image_file(data.train_images)
+    check_image_file(data.test_images)
     label_keys = set(list_keys(data.train_labels))
-    unlabelled = [k for k in train_keys if k not in label_keys]
+    train_sizes = check_image_file(data.train_images, read_values=True, progress=True)
+    unlabelled = [k for k in train_sizes if k not in label_keys]
     if unlabelled:
         raise DatasetError(
             f"{data.train_labels}: no keypoints for {len(unlabelled)} training pairs of "
             f"{data.train_images}, e.g. group {unlabelled[0]!r}"
         )
+    check_label_ranges(data.train_labels, train_sizes, progress=True)
+    test_sizes = check_image_file(data.test_images, read_values=True, progress=True)
     if data.test_labels is not None:
-        list_keys(data.test_labels)  # exists and is HDF5
+        check_label_ranges(
+            data.test_labels,
+            {k: v for k, v in test_sizes.items() if k in set(list_keys(data.test_labels))},
+        )
+    train_keys, test_keys = list(train_sizes), list(test_sizes)
     train, val = split_keys(train_keys, params.val_fraction, params.seed)
     return Split(
         source=data.source,

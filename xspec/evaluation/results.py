@@ -329,8 +329,19 @@ def _fill(
     return {t: con.execute(f"SELECT count(*) FROM {t}").fetchone()[0] for t in tables}
 
 
+# A reader's connection can reach nothing but the database: no file or network access
+# (COPY ... TO, read_csv, read_text, glob, ATTACH, httpfs), no extension installed or loaded,
+# and no query can switch any of it back on.
+SANDBOX = {
+    "enable_external_access": False,
+    "autoload_known_extensions": False,
+    "autoinstall_known_extensions": False,
+    "lock_configuration": True,
+}
+
+
 def open_database(db_path: str | Path) -> duckdb.DuckDBPyConnection:
-    """A read-only connection to a results database.
+    """A read-only, sandboxed (:data:`SANDBOX`) connection to a results database.
 
     Raises:
         ResultsError: the file does not exist or is not a DuckDB database.
@@ -341,7 +352,7 @@ def open_database(db_path: str | Path) -> duckdb.DuckDBPyConnection:
             f"{db_path}: no results database (build it with `dvc repro report`, or give --db)"
         )
     try:
-        return duckdb.connect(str(db_path), read_only=True)
+        return duckdb.connect(str(db_path), read_only=True, config=SANDBOX)
     except duckdb.Error as err:
         raise ResultsError(f"{db_path}: not a readable DuckDB database: {err}") from err
 
