@@ -79,6 +79,7 @@ evaluate:
     orb: {kind: orb, source: xspec/methods/orb.py, pipelines: [classical]}
     lghd: {kind: lghd, source: xspec/methods/lghd.py, pipelines: [classical]}
     superpoint: {kind: superpoint, source: xspec/methods/superpoint.py, pipelines: [classical], options: {weights: null}}
+    xfeat: {kind: xfeat, source: xspec/methods/xfeat.py, pipelines: [classical]}
     multipoint: {kind: learned, source: models/finetune/multipoint.pt, pipelines: [classical, weighted]}
     base: {kind: learned, source: models/finetune/base.pt, pipelines: [classical, weighted]}
     transfer: {kind: learned, source: models/finetune/transfer.pt, pipelines: [classical, weighted]}

@@ -98,6 +98,23 @@ def test_predictions_round_trip_and_score(setup, tmp_path: Path) -> None:
     assert json.loads((tmp_path / "scores/method.json").read_text()) == {"not_run": None}
 
 
+def test_xfeat_through_predict_and_score(setup, tmp_path: Path) -> None:
+    """The xfeat entry of the tiny params, as the predict stage builds it, then score."""
+    from xspec.methods.registry import build_method
+
+    params, split = setup
+    spec = params.methods["xfeat"]
+    assert (spec.kind, spec.pipelines) == ("xfeat", ["classical"])
+    path = _predict(setup, build_method("xfeat", spec, params.fast_inference), spec.pipelines,
+                    tmp_path, "xfeat")  # fmt: skip
+    stored = list(read_predictions(path))
+    assert all(0 < len(p.source) <= 4096 and p.error == "" for p in stored)
+    rows = score_file(path, params.thresholds, tmp_path / "scores")
+    assert len(rows.registration) == len(rows.features) == len(split.test.keys)
+    assert all(r["seconds_features"] > 0 for r in rows.registration)
+    assert rows.matches and all(r["n_matches"] > 0 for r in rows.registration)
+
+
 def test_thresholds_change_scores_not_predictions(setup, tmp_path: Path) -> None:
     params, _ = setup
     path = _predict(setup, get_method("sift"), ["classical"], tmp_path)

@@ -210,9 +210,70 @@ class TestLearned:
             get_method("learned", checkpoint=checkpoint, threshold=-1)
 
 
+@pytest.fixture(scope="module")
+def xfeat():
+    return get_method("xfeat")
+
+
+class TestXFeat:
+    def test_features(self, xfeat, image):
+        f = xfeat(image)
+        check_features(f, 64)
+        assert 0 < len(f) <= 4096
+        np.testing.assert_allclose(np.linalg.norm(f.descriptors, axis=1), 1.0, atol=1e-5)
+        assert (np.diff(f.scores) <= 0).all() and (f.scores > 0).all()  # strongest first
+        np.testing.assert_array_equal(f.keypoints, np.rint(f.keypoints))  # pixel centres
+
+    def test_top_k_and_threshold(self, xfeat, image):
+        few = get_method("xfeat", top_k=50)(image)
+        np.testing.assert_array_equal(few.keypoints, xfeat(image).keypoints[:50])
+        strict = get_method("xfeat", detection_threshold=0.2)(image)
+        assert len(strict) < len(xfeat(image))
+
+    def test_sides_not_multiples_of_32_are_padded(self, xfeat, image):
+        crop = image[:100, :150]
+        f = get_method("xfeat", top_k=300)(crop)
+        check_features(f, 64)
+        assert len(f) == 300 and (f.keypoints[:, 0] <= 149).all()
+        assert (f.keypoints[:, 1] <= 99).all()
+
+    def test_blank_image_gives_no_features(self, xfeat):
+        check_features(xfeat(np.zeros((H, W), np.float32)), 64)
+
+    def test_settings_reject_unknown_options(self):
+        with pytest.raises(UserError, match="xfeat.*nfeatures"):
+            get_method("xfeat", nfeatures=10)
+        with pytest.raises(UserError, match="xfeat.*top_k"):
+            get_method("xfeat", top_k=0)
+
+    def test_loads_the_packaged_weights_offline(self, monkeypatch, image):
+        """The weights are the wheel's file; building and running touch no network."""
+        import socket
+        from importlib.resources import files
+
+        from xspec.methods.xfeat import WEIGHTS
+
+        weights = Path(str(files(WEIGHTS[0]).joinpath(WEIGHTS[1])))
+        assert weights.is_file() and weights.stat().st_size > 1_000_000
+
+        def no_network(*args, **kwargs):
+            raise AssertionError("xfeat tried to reach the network")
+
+        monkeypatch.setattr(socket.socket, "connect", no_network)
+        monkeypatch.setattr(socket, "create_connection", no_network)
+        monkeypatch.setattr(torch.hub, "download_url_to_file", no_network)
+        monkeypatch.setattr(torch.hub, "load_state_dict_from_url", no_network)
+        monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+        method = get_method("xfeat")
+        state = torch.load(weights, map_location="cpu", weights_only=True)
+        loaded = method.model.net.state_dict()
+        assert all(torch.equal(loaded[k], v) for k, v in state.items())
+        assert len(method(image)) > 0
+
+
 class TestRegistry:
     def test_names(self):
-        assert {"sift", "orb", "lghd", "superpoint", "learned"} <= set(METHODS.names())
+        assert {"sift", "orb", "lghd", "superpoint", "learned", "xfeat"} <= set(METHODS.names())
         for name in ("sift", "orb", "lghd"):
             assert get_method(name).name == name
 
