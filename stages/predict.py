@@ -44,8 +44,11 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     n = len(protocol_keys(split.test, params.evaluate))
     pairs = protocol_pairs(split.test, params.evaluate)
-    predictions = predict(args.method, method, pipelines, pairs, n)
-    count = write_predictions(out, args.method, spec.kind, spec.pipelines, predictions)
+    predictions = predict(args.method, method, pipelines, pairs, n, spec.rotation_search)
+    count = write_predictions(
+        out, args.method, spec.kind, spec.pipelines, predictions,
+        rotation_search=spec.rotation_search,
+    )  # fmt: skip
     print(f"predict@{args.method}: {count} pairs, {', '.join(spec.pipelines)} -> {out}")
     return 0
 

@@ -104,7 +104,7 @@ def test_xfeat_through_predict_and_score(setup, tmp_path: Path) -> None:
 
     params, split = setup
     spec = params.methods["xfeat"]
-    assert (spec.kind, spec.pipelines) == ("xfeat", ["classical"])
+    assert (spec.kind, spec.pipelines, spec.rotation_search) == ("xfeat", ["classical"], False)
     path = _predict(setup, build_method("xfeat", spec, params.fast_inference), spec.pipelines,
                     tmp_path, "xfeat")  # fmt: skip
     stored = list(read_predictions(path))
@@ -113,6 +113,30 @@ def test_xfeat_through_predict_and_score(setup, tmp_path: Path) -> None:
     assert len(rows.registration) == len(rows.features) == len(split.test.keys)
     assert all(r["seconds_features"] > 0 for r in rows.registration)
     assert rows.matches and all(r["n_matches"] > 0 for r in rows.registration)
+
+
+def test_rotation_search_through_predict_and_score(setup, tmp_path: Path) -> None:
+    """With the search the seconds include all four rotations; the rows are scored as
+    usual."""
+    params, split = setup
+    pipelines = build_pipelines(["classical"], params)
+    pairs = list(protocol_pairs(split.test, params))
+    plain = list(predict("sift", get_method("sift"), pipelines, pairs))
+    searched = list(predict("sift", get_method("sift"), pipelines, pairs, rotation_search=True))
+    assert all(p.rotations["classical"] in (0, 90, 180, 270) for p in searched)
+    assert sum(p.seconds_features for p in searched) > sum(p.seconds_features for p in plain)
+    for a, b in zip(plain, searched, strict=True):
+        ea, eb = a.estimates["classical"], b.estimates["classical"]
+        assert eb.n_inliers >= ea.n_inliers  # 0° is one of the tries
+        if b.rotations["classical"] == 0:
+            np.testing.assert_array_equal(a.source.keypoints, b.source.keypoints)
+    out = tmp_path / "rot/predictions.h5"
+    write_predictions(out, "sift_rot", "sift", ["classical"], searched, rotation_search=True)
+    assert read_header(out).rotation_search
+    plain_file = _predict(setup, get_method("sift"), ["classical"], tmp_path)
+    assert not read_header(plain_file).rotation_search
+    rows = score_file(out, params.thresholds, tmp_path / "scores")
+    assert len(rows.registration) == len(rows.features) == len(split.test.keys)
 
 
 def test_thresholds_change_scores_not_predictions(setup, tmp_path: Path) -> None:

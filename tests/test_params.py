@@ -27,6 +27,15 @@ class TestCommittedFiles:
     def test_valid(self, name: str) -> None:
         assert isinstance(load_params(ROOT / name), Params)
 
+    def test_rotation_search_entries(self) -> None:
+        methods = load_params(ROOT / "params.yaml").evaluate.methods
+        for name in ("sift", "xfeat"):
+            plain, searched = methods[name], methods[f"{name}_rot"]
+            assert not plain.rotation_search and searched.rotation_search
+            fields = ("kind", "source", "pipelines", "options")
+            assert [getattr(plain, f) for f in fields] == [getattr(searched, f) for f in fields]
+        assert not any(m.rotation_search for m in methods.values() if m.kind == "learned")
+
     def test_tiny_has_every_section_of_the_default(self) -> None:
         default = read_yaml(ROOT / "params.yaml")
         tiny = read_yaml(ROOT / "tests/params.tiny.yaml")
@@ -55,6 +64,10 @@ class TestErrors:
         raw["evaluate"]["methods"]["sift"]["options"] = {}
         raw["evaluate"]["methods"]["multipoint"]["options"] = {"threshold": "abc"}
         assert "learned: bad options ['threshold']" in self._error(tmp_path, raw)
+
+    def test_rotation_search_is_a_bool(self, tmp_path: Path, raw: dict) -> None:
+        raw["evaluate"]["methods"]["sift"]["rotation_search"] = "sometimes"
+        assert "evaluate.methods.sift.rotation_search" in self._error(tmp_path, raw)
 
     def test_unknown_method_kind(self, tmp_path: Path, raw: dict) -> None:
         raw["evaluate"]["methods"]["sift"]["kind"] = "surf"

@@ -23,9 +23,14 @@ def _register(args: argparse.Namespace) -> int:
     from xspec.register import DIRECTION, register_files
 
     params = load_params(args.params).evaluate
-    out = register_files(args.thermal, args.visible, args.method, args.pipeline, params, args.out)
+    out = register_files(
+        args.thermal, args.visible, args.method, args.pipeline, params, args.out,
+        args.rotation_search,
+    )  # fmt: skip
     reg, record = out.registration, out.record
     print(f"{record['method']} ({record['pipeline']}): homography {DIRECTION}")
+    if record["rotation_search"]:
+        print(f"rotation search: best with the thermal image rotated by {reg.rotation} degrees")
     print(np.array2string(reg.homography, precision=6, suppress_small=True))
     print(f"{reg.n_matches} matches, {reg.n_inliers} inliers")
     if reg.warning:
@@ -110,6 +115,14 @@ def build_parser() -> argparse.ArgumentParser:
         choices=["classical", "weighted"],
         default=None,
         help="default: weighted for checkpoints, classical for baselines",
+    )
+    register.add_argument(
+        "--rotation-search",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="also register the thermal image rotated by 90, 180 and 270 degrees and keep the "
+        "estimate with the most inliers (default: the evaluate.methods entry's rotation_search, "
+        "off for checkpoints and baselines)",
     )
     register.add_argument("--params", default="params.yaml", help="its evaluate section is used")
     register.add_argument("--out", default="register_out", help="output folder")

@@ -347,12 +347,17 @@ class EvaluateMethod(Section):
     of SuperPoint). ``source`` is the file that defines the method's features, a DVC dependency
     of the stage: the checkpoint for ``learned``, the implementing module for a baseline.
     ``pipelines`` are registered registration pipelines (``xspec.registration.interface``).
+    ``rotation_search``: every pipeline also registers the source rotated by 90°, 180° and 270°
+    and keeps the estimate with the most inliers, composed back to the unrotated source
+    (``xspec.evaluation.predict``; pipelines on dense maps try the rotations that keep the
+    source's size equal to the target's: 0° and 180° on non-square images).
     """
 
     kind: str
     source: str
     pipelines: Annotated[list[str], Field(min_length=1)]
     options: dict[str, float | int | str | None] = {}
+    rotation_search: bool = False
 
     @model_validator(mode="after")
     def _registered(self) -> EvaluateMethod:

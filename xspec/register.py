@@ -18,6 +18,11 @@ Conventions:
   pixel coordinates, and so the homography, unchanged. Every method needs at least
   ``MIN_SIZE`` x ``MIN_SIZE`` pixels (16 x 16: two cells at the network's coarsest level).
 - The weighted pipeline needs a learned method and two images of the same size after the crop.
+- Rotation search (``--rotation-search``, or ``rotation_search`` of an ``evaluate.methods``
+  entry): the thermal image is also registered rotated by 90°, 180° and 270° and the estimate
+  with the most inliers is kept, composed back to the unrotated thermal image (the weighted
+  pipeline tries 0° and 180° only, unless the images are square); ``homography.json`` records
+  the chosen ``rotation`` in degrees.
 """
 
 from __future__ import annotations
@@ -133,13 +138,17 @@ class Registration(Estimate):
     Attributes:
         warning: "" or why the estimate is implausible (see :func:`implausibility`); such an
             estimate is kept, as the evaluation keeps it.
+        rotation: the thermal image's rotation the estimate was found at, in degrees (0
+            without rotation search); the homography maps the unrotated thermal image.
     """
 
     warning: str = ""
+    rotation: int = 0
 
     @classmethod
-    def of(cls, estimate: Estimate, warning: str = "") -> Registration:
-        return cls(**{f.name: getattr(estimate, f.name) for f in fields(estimate)}, warning=warning)
+    def of(cls, estimate: Estimate, warning: str = "", rotation: int = 0) -> Registration:
+        values = {f.name: getattr(estimate, f.name) for f in fields(estimate)}
+        return cls(**values, warning=warning, rotation=rotation)
 
 
 def check_pipeline(pipeline: str, learned: bool, method: str) -> None:
@@ -161,6 +170,7 @@ def register_images(
     pipeline: str,
     params: EvaluateParams,
     names: tuple[str, str] = ("thermal", "visible"),
+    rotation_search: bool = False,
 ) -> Registration:
     """Estimate the thermal -> visible homography of two images.
 
@@ -174,6 +184,8 @@ def register_images(
             ones).
         params: the evaluation's settings (``evaluate.<pipeline>``).
         names: the images' names in error messages (e.g. their files).
+        rotation_search: also try the thermal image rotated by 90°, 180° and 270°
+            (:func:`xspec.evaluation.predict.register_pair`).
 
     Returns:
         :class:`Registration`; a failed estimate is ``homography=None`` with a reason.
@@ -195,12 +207,12 @@ def register_images(
             f"{visible.shape[0]}x{visible.shape[1]} (after cropping to multiples of {CELL}); "
             "resize one or use --pipeline classical"
         )
-    _, _, estimates = register_pair(
-        method, {pipeline: build_pipeline(pipeline, params)}, thermal, visible
+    out = register_pair(
+        method, {pipeline: build_pipeline(pipeline, params)}, thermal, visible, rotation_search
     )
-    est = estimates[pipeline]
+    est = out.estimates[pipeline]
     warning = "" if est.homography is None else implausibility(est.homography, thermal.shape)
-    return Registration.of(est, warning)
+    return Registration.of(est, warning, out.rotations[pipeline])
 
 
 def implausibility(homography: np.ndarray, source_shape: tuple[int, int]) -> str:
@@ -287,10 +299,12 @@ def register_files(
     pipeline: str | None,
     params: EvaluateParams,
     out_dir: str | Path,
+    rotation_search: bool | None = None,
 ) -> RegisterOutput:
     """Register two image files and write ``homography.json``, ``overlay.png`` and
     ``matches.png`` to ``out_dir``. ``pipeline`` None picks "weighted" for learned checkpoints,
-    "classical" otherwise.
+    "classical" otherwise; ``rotation_search`` None takes the ``evaluate.methods`` entry's
+    (off for a checkpoint file or a baseline kind).
 
     Raises:
         UserError: a bad input (naming the file) before any work, or a failed estimate (after
@@ -305,7 +319,11 @@ def register_files(
     thermal, visible = read_image(thermal_path), read_image(visible_path)
     for image, name in zip((thermal, visible), names, strict=True):
         check_size(image, name)
-    result = register_images(thermal, visible, spec.build(), pipeline, params, names)
+    if rotation_search is None:
+        rotation_search = spec.spec.rotation_search
+    result = register_images(
+        thermal, visible, spec.build(), pipeline, params, names, rotation_search
+    )
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -319,6 +337,8 @@ def register_files(
         "method": spec.name,
         "kind": spec.kind,
         "pipeline": pipeline,
+        "rotation_search": rotation_search,
+        "rotation": result.rotation,
         "n_matches": result.n_matches,
         "n_inliers": result.n_inliers,
         "inputs": {

@@ -8,13 +8,14 @@ the way glue-factory exports predictions before it evaluates them; scoring
 
 File layout (``predictions.h5``)::
 
-    /                      attrs: method, kind, pipelines (JSON list), not_run ("" if it ran)
+    /                      attrs: method, kind, pipelines (JSON list), not_run ("" if it ran),
+                           rotation_search (bool)
     /<pair>/               attrs: flight, height, width, seconds_features, error ("" or why the
                            features failed)
         homography_gt      (3, 3) float64, source -> target
         source/, target/   keypoints (N, 2) float32 (x, y), scores (N,) float32
         <pipeline>/        attrs: reason ("" if ok), raised (bool: the pipeline raised, so
-                           no feature metrics), seconds
+                           no feature metrics), seconds, rotation (degrees, see below)
             homography     (3, 3) float64, NaN when failed
             src_points, dst_points (M, 2) float32;  inliers (M,) bool
             matches (M, 2) int64, distances (M,) float64   (discrete matching only)
@@ -22,6 +23,22 @@ File layout (``predictions.h5``)::
 
 A pair that fails in any way is recorded with its reason; it never stops the run and is never
 dropped.
+
+Rotation search (``evaluate.methods.<name>.rotation_search``, ``xspec register
+--rotation-search``): the source image is also rotated by 90°, 180° and 270°
+(``np.rot90``), every pipeline registers each rotated source onto the target, and the estimate
+with the most inliers (a successful one before a failure, the smaller angle on a tie) is kept,
+composed back to the unrotated source: ``H = H_rot R``, with R the exact integer pixel map of
+the rotation (:func:`rotation_homography`), so ACE is measured as without the search. A
+pipeline on dense maps (weighted) needs source and target maps of one size, so it tries only
+the rotations that keep the source's shape equal to the target's: 0° and 180°, and 90° and
+270° too when the images are square. The seconds include the search: ``seconds_features`` the
+features of the four rotated sources and the target, a pipeline's ``seconds`` its four (or two)
+registrations. The exported source features (``source/``) are those of the rotation the
+pipelines with discrete matches chose, mapped back to the unrotated frame (``matches`` index
+them); if such pipelines chose different rotations, those features one after the other (with
+the match indices offset). Each pipeline group's attribute ``rotation`` is the chosen angle in
+degrees (0 without the search), the root's ``rotation_search`` says whether it ran.
 """
 
 from __future__ import annotations
@@ -32,9 +49,9 @@ import os
 import time
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any, NamedTuple, TypeVar
 
 import h5py
 import numpy as np
@@ -42,12 +59,13 @@ from threadpoolctl import ThreadpoolController
 from tqdm import tqdm
 
 from xspec.evaluation.protocol import ProtocolPair
+from xspec.geometry import transform_points_np
 from xspec.methods.base import FeatureMethod, Features
-from xspec.registration.interface import Estimate, RegistrationPipeline
+from xspec.registration.interface import Estimate, RegistrationPipeline, needs_dense
 
 FILE = "predictions.h5"
 T = TypeVar("T")
-FeaturePair = tuple[Features, Features]
+QUARTER_TURNS = (0, 1, 2, 3)  # the rotations of the search, in units of 90° (np.rot90's k)
 
 
 @dataclass
@@ -59,7 +77,10 @@ class PairPrediction:
         source, target: the two images' features; None when they failed (``error``).
         estimates: pipeline -> :class:`Estimate`.
         raised: pipelines that raised (their estimate is a failure with the error as reason).
-        seconds_features: both images' features; seconds: pipeline -> registration time.
+        seconds_features: both images' features; seconds: pipeline -> registration time
+            (with rotation search: of every rotation tried).
+        rotations: pipeline -> the source rotation its estimate comes from, in degrees (0
+            without rotation search).
     """
 
     key: str
@@ -73,6 +94,18 @@ class PairPrediction:
     raised: set[str] = field(default_factory=set)
     seconds_features: float = 0.0
     seconds: dict[str, float] = field(default_factory=dict)
+    rotations: dict[str, int] = field(default_factory=dict)
+
+
+class PairRegistration(NamedTuple):
+    """What :func:`register_pair` returns: both images' features (the source's in the
+    unrotated frame), pipeline -> estimate (unrotated source -> target) and pipeline -> the
+    chosen source rotation in degrees."""
+
+    source: Features
+    target: Features
+    estimates: dict[str, Estimate]
+    rotations: dict[str, int]
 
 
 def failed_estimate(reason: str) -> Estimate:
@@ -87,8 +120,130 @@ def _timed(fn: Callable[..., T], *args: Any) -> tuple[T, float]:
     return out, time.perf_counter() - start
 
 
-def _features(method: FeatureMethod, source: np.ndarray, target: np.ndarray) -> FeaturePair:
-    return method(source), method(target)
+def rotated_size(size: tuple[int, int], turns: int) -> tuple[int, int]:
+    """(H, W) of an (H, W) image after ``turns`` quarter turns."""
+    h, w = size
+    return (h, w) if turns % 2 == 0 else (w, h)
+
+
+def rotation_homography(turns: int, size: tuple[int, int]) -> np.ndarray:
+    """(3, 3) float64 R mapping (x, y) pixels of an (H, W) image to the same pixels of
+    ``np.rot90(image, turns)`` (counter-clockwise on screen), integer coordinates at pixel
+    centres: one quarter turn is (x, y) -> (y, W - 1 - x). Its entries are integers, so it maps
+    pixel positions exactly; its inverse is ``rotation_homography(-turns, rotated_size(size,
+    turns))``."""
+    h, w = size
+    matrix = np.eye(3)
+    for _ in range(turns % 4):
+        matrix = np.array([[0.0, 1.0, 0.0], [-1.0, 0.0, w - 1.0], [0.0, 0.0, 1.0]]) @ matrix
+        h, w = w, h
+    return matrix
+
+
+def _unrotate_points(points: np.ndarray, turns: int, size: tuple[int, int]) -> np.ndarray:
+    """(N, 2) points of the source rotated by ``turns`` -> the same points of the (H, W)
+    source, in their dtype (exact: the map has integer entries)."""
+    if turns % 4 == 0:
+        return points
+    back = rotation_homography(-turns, rotated_size(size, turns))
+    return transform_points_np(back, points).astype(np.asarray(points).dtype).reshape(-1, 2)
+
+
+def _unrotate_estimate(
+    est: Estimate, turns: int, size: tuple[int, int], offset: int = 0
+) -> Estimate:
+    """An estimate of the source rotated by ``turns`` (of size ``size`` unrotated) as one of
+    the unrotated source: H R, source points mapped back, match indices offset by ``offset``
+    (where the features of that rotation start among the exported ones)."""
+    if turns % 4 == 0 and offset == 0:
+        return est
+    homography = est.homography
+    if homography is not None:
+        homography = homography @ rotation_homography(turns, size)
+        homography = homography / homography[2, 2]
+    matches = est.matches
+    if matches is not None and offset:
+        matches = matches + np.array([offset, 0], matches.dtype)
+    return replace(
+        est,
+        homography=homography,
+        src_points=_unrotate_points(est.src_points, turns, size),
+        matches=matches,
+    )
+
+
+def _unrotate_features(features: Features, turns: int, size: tuple[int, int]) -> Features:
+    """Features of the source rotated by ``turns`` with their keypoints in the unrotated frame
+    (their dense maps, of the rotated image, are dropped)."""
+    if turns % 4 == 0:
+        return features
+    points = _unrotate_points(features.keypoints, turns, size)
+    return replace(features, keypoints=points, dense=None)
+
+
+def _features(
+    method: FeatureMethod, source: np.ndarray, target: np.ndarray, turns: Iterable[int]
+) -> tuple[dict[int, Features], Features]:
+    """Features of the source rotated by each of ``turns`` (turns -> Features, in the rotated
+    frame) and of the target."""
+    sources = {k: method(np.ascontiguousarray(np.rot90(source, k))) for k in turns}
+    return sources, method(target)
+
+
+def _search(
+    name: str,
+    pipeline: RegistrationPipeline,
+    sources: Mapping[int, Features],
+    target: Features,
+    source_size: tuple[int, int],
+    target_size: tuple[int, int],
+) -> tuple[Estimate, int]:
+    """Pipeline ``name`` on every rotated source it can take; the estimate with the most
+    inliers (successes first, the first rotation on a tie) in the rotated frame, and its
+    turns. A pipeline on dense maps takes only the rotations whose size is the target's."""
+    turns = list(sources)
+    if len(turns) > 1 and needs_dense(name):
+        turns = [k for k in turns if k == 0 or rotated_size(source_size, k) == target_size]
+    best: tuple[Estimate, int] | None = None
+    for k in turns:
+        est = pipeline(sources[k], target, rotated_size(source_size, k))
+        if best is None or (est.ok, est.n_inliers) > (best[0].ok, best[0].n_inliers):
+            best = (est, k)
+    assert best is not None  # sources always holds turn 0
+    return best
+
+
+def _exported(
+    sources: Mapping[int, Features],
+    chosen: Mapping[str, tuple[Estimate, int]],
+    size: tuple[int, int],
+) -> tuple[Features, dict[str, Estimate]]:
+    """The source features to export and every estimate, both in the unrotated source frame.
+
+    The exported features are those of the rotations that the pipelines with discrete matches
+    chose (one after the other if they differ, their match indices offset), or of the first
+    pipeline's rotation if none has discrete matches (turn 0 without pipelines).
+    """
+    discrete = [k for est, k in chosen.values() if est.matches is not None]
+    kept = list(dict.fromkeys(discrete)) or [next(iter(chosen.values()))[1] if chosen else 0]
+    starts = np.cumsum([0] + [len(sources[k]) for k in kept[:-1]])
+    offsets = {k: int(start) for k, start in zip(kept, starts, strict=True)}
+    parts = [_unrotate_features(sources[k], k, size) for k in kept]
+    if len(parts) == 1:
+        features = parts[0]
+    else:
+        features = replace(
+            parts[0],
+            keypoints=np.concatenate([f.keypoints for f in parts]),
+            scores=np.concatenate([f.scores for f in parts]),
+            descriptors=np.concatenate([f.descriptors for f in parts]),
+            dense=None,
+        )
+    estimates = {
+        name: _unrotate_estimate(est, k, size, offsets[k] if est.matches is not None else 0)
+        for name, (est, k) in chosen.items()
+    }
+    return features, estimates
 
 
 def register_pair(
@@ -96,43 +251,62 @@ def register_pair(
     pipelines: Mapping[str, RegistrationPipeline],
     source: np.ndarray,
     target: np.ndarray,
-) -> tuple[Features, Features, dict[str, Estimate]]:
+    rotation_search: bool = False,
+) -> PairRegistration:
     """Features of both images once, then every pipeline on them.
 
     Args:
         source, target: (H, W) float32 images in [0, 1].
+        rotation_search: also register the source rotated by 90°, 180° and 270° and keep each
+            pipeline's estimate with the most inliers (see the module docstring).
 
     Returns:
-        source and target features, pipeline -> estimate. Exceptions propagate
-        (:func:`predict_pair` turns them into recorded failures).
+        :class:`PairRegistration`: estimates map the unrotated source to the target.
+        Exceptions propagate (:func:`predict_pair` turns them into recorded failures).
     """
-    fs, ft = _features(method, source, target)
-    return fs, ft, {name: pipeline(fs, ft, source.shape) for name, pipeline in pipelines.items()}
+    turns = QUARTER_TURNS if rotation_search else (0,)
+    sources, ft = _features(method, source, target, turns)
+    chosen = {
+        name: _search(name, pipeline, sources, ft, source.shape, target.shape)
+        for name, pipeline in pipelines.items()
+    }
+    fs, estimates = _exported(sources, chosen, source.shape)
+    return PairRegistration(fs, ft, estimates, {n: 90 * k for n, (_, k) in chosen.items()})
 
 
 def predict_pair(
-    method: FeatureMethod, pipelines: Mapping[str, RegistrationPipeline], pair: ProtocolPair
+    method: FeatureMethod,
+    pipelines: Mapping[str, RegistrationPipeline],
+    pair: ProtocolPair,
+    rotation_search: bool = False,
 ) -> PairPrediction:
     """:func:`register_pair` on a protocol pair, timed; any failure becomes a recorded one."""
     out = PairPrediction(pair.key, pair.flight, pair.size, pair.homography, None, None, {})
+    turns = QUARTER_TURNS if rotation_search else (0,)
     try:
-        (out.source, out.target), out.seconds_features = _timed(
-            _features, method, pair.source, pair.target
+        (sources, out.target), out.seconds_features = _timed(
+            _features, method, pair.source, pair.target, turns
         )
     except Exception as err:  # a failing pair is a record, never a stop
         out.error = f"features failed: {err!r}"
         out.estimates = {name: failed_estimate(out.error) for name in pipelines}
         out.seconds = dict.fromkeys(pipelines, 0.0)
+        out.rotations = dict.fromkeys(pipelines, 0)
         return out
+    chosen: dict[str, tuple[Estimate, int]] = {}
     for name, pipeline in pipelines.items():
         start = time.perf_counter()
         try:
-            out.estimates[name] = pipeline(out.source, out.target, pair.size)
+            chosen[name] = _search(
+                name, pipeline, sources, out.target, pair.source.shape, pair.target.shape
+            )
         except Exception as err:
             traceback.print_exc()
-            out.estimates[name] = failed_estimate(f"{name} pipeline failed: {err!r}")
+            chosen[name] = (failed_estimate(f"{name} pipeline failed: {err!r}"), 0)
             out.raised.add(name)
         out.seconds[name] = time.perf_counter() - start
+    out.source, out.estimates = _exported(sources, chosen, pair.source.shape)
+    out.rotations = {name: 90 * k for name, (_, k) in chosen.items()}
     return out
 
 
@@ -142,11 +316,12 @@ def predict(
     pipelines: Mapping[str, RegistrationPipeline],
     pairs: Iterable[ProtocolPair],
     total: int | None = None,
+    rotation_search: bool = False,
 ) -> Iterator[PairPrediction]:
     """:func:`predict_pair` over the test pairs, with a progress bar."""
     with _openblas_on_one_thread():
         for pair in tqdm(pairs, total=total, desc=f"predict {name}", unit="pair"):
-            yield predict_pair(method, pipelines, pair)
+            yield predict_pair(method, pipelines, pair, rotation_search)
 
 
 def _openblas_on_one_thread() -> contextlib.AbstractContextManager:
@@ -165,8 +340,10 @@ def _write_features(group: h5py.Group, features: Features) -> None:
     group.create_dataset("scores", data=np.asarray(features.scores, np.float32))
 
 
-def _write_estimate(group: h5py.Group, est: Estimate, raised: bool, seconds: float) -> None:
-    group.attrs.update(reason=est.reason, raised=raised, seconds=seconds)
+def _write_estimate(
+    group: h5py.Group, est: Estimate, raised: bool, seconds: float, rotation: int
+) -> None:
+    group.attrs.update(reason=est.reason, raised=raised, seconds=seconds, rotation=rotation)
     h = np.full((3, 3), np.nan) if est.homography is None else est.homography
     group.create_dataset("homography", data=np.asarray(h, np.float64))
     group.create_dataset("src_points", data=np.asarray(est.src_points, np.float32).reshape(-1, 2))
@@ -186,6 +363,7 @@ def write_predictions(
     pipelines: Iterable[str],
     predictions: Iterable[PairPrediction],
     not_run: str = "",
+    rotation_search: bool = False,
 ) -> int:
     """Write the predictions of one method (layout in the module docstring), atomically.
 
@@ -199,8 +377,9 @@ def write_predictions(
     try:
         with h5py.File(tmp, "w", track_order=True) as f:  # pairs in protocol order
             f.attrs.update(
-                method=method, kind=kind, pipelines=json.dumps(list(pipelines)), not_run=not_run
-            )
+                method=method, kind=kind, pipelines=json.dumps(list(pipelines)), not_run=not_run,
+                rotation_search=rotation_search,
+            )  # fmt: skip
             for p in predictions:
                 g = f.create_group(p.key)
                 g.attrs.update(
@@ -213,8 +392,9 @@ def write_predictions(
                     _write_features(g.create_group("target"), p.target)
                 for name, est in p.estimates.items():
                     _write_estimate(
-                        g.create_group(name), est, name in p.raised, p.seconds.get(name, 0.0)
-                    )
+                        g.create_group(name), est, name in p.raised, p.seconds.get(name, 0.0),
+                        p.rotations.get(name, 0),
+                    )  # fmt: skip
                 count += 1
         os.replace(tmp, path)
     except BaseException:
@@ -225,14 +405,15 @@ def write_predictions(
 
 @dataclass(frozen=True)
 class PredictionsFile:
-    """The header of a predictions file: the method, its kind and pipelines, and why it was
-    not run ("" if it ran)."""
+    """The header of a predictions file: the method, its kind and pipelines, why it was not
+    run ("" if it ran) and whether it searched the source's rotation."""
 
     path: Path
     method: str
     kind: str
     pipelines: list[str]
     not_run: str
+    rotation_search: bool = False
 
 
 def _read_features(group: h5py.Group) -> Features:
@@ -267,6 +448,7 @@ def _read_pair(g: h5py.Group, pipelines: list[str]) -> PairPrediction:
         raised={name for name in pipelines if bool(g[name].attrs["raised"])},
         seconds_features=float(g.attrs["seconds_features"]),
         seconds={name: float(g[name].attrs["seconds"]) for name in pipelines},
+        rotations={name: int(g[name].attrs.get("rotation", 0)) for name in pipelines},
     )
 
 
@@ -282,7 +464,7 @@ def read_header(path: str | Path) -> PredictionsFile:
             a = f.attrs
             return PredictionsFile(
                 path, str(a["method"]), str(a["kind"]), json.loads(a["pipelines"]),
-                str(a["not_run"]),
+                str(a["not_run"]), bool(a.get("rotation_search", False)),
             )  # fmt: skip
     except (OSError, KeyError, ValueError) as err:
         raise ResultsError(f"{path}: not a predictions file: {err}") from err
