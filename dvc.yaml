@@ -224,7 +224,14 @@ stages:
       - xspec/errors.py
       - xspec/evaluation
       - xspec/geometry.py
-      - xspec/methods
+      - xspec/methods/__init__.py
+      - xspec/methods/base.py
+      - xspec/methods/learned.py
+      - xspec/methods/lghd.py
+      - xspec/methods/orb.py
+      - xspec/methods/registry.py
+      - xspec/methods/sift.py
+      - xspec/methods/superpoint.py
       - xspec/model/__init__.py
       - xspec/model/fold.py
       - xspec/model/io.py
@@ -263,7 +270,14 @@ stages:
       - xspec/evaluation/protocol.py
       - xspec/evaluation/results.py
       - xspec/geometry.py
-      - xspec/methods
+      - xspec/methods/__init__.py
+      - xspec/methods/base.py
+      - xspec/methods/learned.py
+      - xspec/methods/lghd.py
+      - xspec/methods/orb.py
+      - xspec/methods/registry.py
+      - xspec/methods/sift.py
+      - xspec/methods/superpoint.py
       - xspec/model/__init__.py
       - xspec/model/fold.py
       - xspec/model/io.py
