@@ -68,3 +68,23 @@ def test_missing_checkpoint_is_a_user_error(tmp_path: Path, capsys) -> None:
     missing = tmp_path / "missing.pt"
     assert main(["export", str(missing), "--onnx", str(tmp_path / "m.onnx")]) == 2
     assert str(missing) in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("where", "message"),
+    [
+        ("{tmp}", "is a folder"),
+        ("{tmp}/no/such/dir/m.onnx", "the folder {tmp}/no/such/dir does not exist"),
+        ("/proc/xspec_m.onnx", "cannot write the ONNX file"),
+    ],
+)
+def test_bad_onnx_path_is_one_error_and_creates_nothing(
+    exported, tmp_path: Path, capsys, where: str, message: str
+) -> None:
+    checkpoint, _ = exported
+    before = sorted(tmp_path.rglob("*"))
+    target = where.format(tmp=tmp_path)
+    assert main(["export", str(checkpoint), "--onnx", target]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and message.format(tmp=tmp_path) in err, err
+    assert sorted(tmp_path.rglob("*")) == before  # no folder made

@@ -197,6 +197,17 @@ class TestBadInputs:
         assert err.startswith("error: ") and err.count("\n") == 1
         return err
 
+    def test_out_is_an_existing_file(self, visible_pair, tmp_path: Path, capsys) -> None:
+        taken = tmp_path / "taken.txt"
+        taken.write_text("mine")
+        err = self._fails(capsys, *visible_pair, "--method", "sift", "--out", taken)
+        assert f"--out {taken}: is a file, not a folder" in err
+        assert taken.read_text() == "mine"
+
+    def test_out_that_cannot_be_created(self, visible_pair, capsys) -> None:
+        err = self._fails(capsys, *visible_pair, "--method", "sift", "--out", "/proc/xspec_out")
+        assert "--out /proc/xspec_out" in err
+
     def test_missing_file(self, visible_pair, tmp_path: Path, capsys) -> None:
         missing = tmp_path / "missing.png"
         err = self._fails(capsys, missing, visible_pair[1], "--method", "sift", "--out", tmp_path)

@@ -42,9 +42,11 @@ def _register(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     import importlib.util
 
+    from xspec.errors import check_output_file
     from xspec.model.export import check_onnx, export_model
     from xspec.model.io import load_model
 
+    check_output_file(args.onnx, "--onnx")
     model = load_model(args.checkpoint)
     path = export_model(model, args.onnx, opset=args.opset)
     print(f"wrote {path}")

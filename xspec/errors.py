@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import functools
+import os
 import sys
 from collections.abc import Callable
+from pathlib import Path
 from typing import TypeVar
 
 T = TypeVar("T")
@@ -26,3 +28,29 @@ def reports_user_errors(main: Callable[..., T]) -> Callable[..., T | int]:
             return 2
 
     return wrapper
+
+
+def check_output_file(path: str | Path, flag: str) -> Path:
+    """``path`` as a file to (over)write: its folder must exist and be writable, and it must not
+    be a folder itself; UserError naming ``flag`` otherwise. Creates nothing."""
+    path = Path(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise UserError(f"{flag} {path}: is a folder; give the file to write")
+    if not parent.is_dir():
+        raise UserError(f"{flag} {path}: the folder {parent} does not exist")
+    if not os.access(parent, os.W_OK) or (path.exists() and not os.access(path, os.W_OK)):
+        raise UserError(f"{flag} {path}: not writable")
+    return path
+
+
+def check_output_dir(path: str | Path, flag: str) -> Path:
+    """``path`` as a folder to write into (created later if missing): it must not be a file,
+    and its nearest existing folder must be writable; UserError naming ``flag`` otherwise."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise UserError(f"{flag} {path}: is a file, not a folder")
+    existing = next((p for p in (path, *path.parents) if p.exists()), Path("."))
+    if not os.access(existing, os.W_OK):
+        raise UserError(f"{flag} {path}: {existing} is not writable")
+    return path

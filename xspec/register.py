@@ -35,7 +35,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from xspec.errors import UserError
+from xspec.errors import UserError, check_output_dir
 from xspec.evaluation.predict import register_pair
 from xspec.geometry import image_corners_np
 from xspec.methods import METHODS, FeatureMethod, Learned
@@ -312,6 +312,7 @@ def register_files(
     """
     from xspec.report.registration_figures import draw_matches, draw_overlay
 
+    check_output_dir(out_dir, "--out")
     spec = resolve_method(method, params)
     pipeline = pipeline or ("weighted" if spec.learned else "classical")
     check_pipeline(pipeline, spec.learned, spec.name)
@@ -319,14 +320,17 @@ def register_files(
     thermal, visible = read_image(thermal_path), read_image(visible_path)
     for image, name in zip((thermal, visible), names, strict=True):
         check_size(image, name)
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise UserError(f"--out {out}: cannot create the folder: {err}") from err
     if rotation_search is None:
         rotation_search = spec.spec.rotation_search
     result = register_images(
         thermal, visible, spec.build(), pipeline, params, names, rotation_search
     )
 
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     files = {"json": out / "homography.json", "matches": out / "matches.png"}
     record = {
         "H": None if result.homography is None else result.homography.tolist(),

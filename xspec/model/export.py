@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from xspec.errors import UserError
+from xspec.errors import UserError, check_output_file
 from xspec.model.io import load_model
 from xspec.model.network import CELL, MultiPoint, logits_to_heatmap
 
@@ -75,8 +75,7 @@ def _quiet_exporter() -> Iterator[None]:
 def export_model(model: MultiPoint, path: str | Path, opset: int | None = None) -> Path:
     """Write ``model`` (put in eval mode) to the ONNX file ``path``; returns the path."""
     _require("onnx", "onnxscript")
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    path = check_output_file(path, "onnx file")
     wrapper = ExportedFeatures(model.eval()).eval()
     dim = torch.export.Dim
     hc, wc = dim("hc", min=MIN_CELLS), dim("wc", min=MIN_CELLS)
@@ -90,7 +89,10 @@ def export_model(model: MultiPoint, path: str | Path, opset: int | None = None) 
         )  # fmt: skip
     if program is None:
         raise RuntimeError("torch.onnx.export returned no program")
-    program.save(str(path))
+    try:
+        program.save(str(path))
+    except OSError as err:
+        raise UserError(f"{path}: cannot write the ONNX file: {err}") from err
     model.eval()
     return path
 
