@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import hashlib
+import time
 from pathlib import Path
 
 import h5py
@@ -53,6 +55,29 @@ class TestRoundTrip:
         assert read_attrs(tmp_path / "i.hdf5")["b"] == {"flight": "f1"}
         assert set(read_labels(tmp_path / "l.hdf5")) == {"a", "b"}
         assert check_image_file(tmp_path / "i.hdf5", read_values=True) == ["a", "b"]
+
+    def test_writer_bytes_depend_on_the_data_only(self, tmp_path: Path) -> None:
+        """Issue 14: the same pairs give the same bytes, written a second later (HDF5 would store
+        timestamps) and with the attributes given in another order."""
+        rng = np.random.default_rng(1)
+        images = [rng.random((2, 20, 24)).astype(np.float32) for _ in range(3)]
+        keypoints = [np.array([[1, 2], [3, 4]]), np.zeros((0, 2), np.int64), np.array([[5, 6]])]
+
+        def write(name: str, attrs: dict) -> list[str]:
+            paths = tmp_path / f"{name}.hdf5", tmp_path / f"{name}_labels.hdf5"
+            with PairWriter(*paths) as w:
+                for i, (img, kp) in enumerate(zip(images, keypoints, strict=True)):
+                    w.write(f"f_{i:05d}", img[0], img[1], kp, attrs)
+            return [hashlib.md5(p.read_bytes()).hexdigest() for p in paths]
+
+        first = write("a", {"flight": "f01", "hour": 8.5})
+        time.sleep(1.1)  # HDF5's timestamps have a resolution of one second
+        assert write("b", {"flight": "f01", "hour": 8.5}) == first
+        assert write("c", {"hour": 8.5, "flight": "f01"}) == first
+        with h5py.File(tmp_path / "a.hdf5") as f:
+            data = f["f_00001"]["optical"]
+            assert data.compression is None and data.chunks is None and not data.shuffle
+            assert list(f["f_00001"].attrs) == ["flight", "hour"]
 
     def test_uint8_is_scaled(self, tmp_path: Path) -> None:
         img = np.array([[0, 255], [51, 102]], dtype=np.uint8)

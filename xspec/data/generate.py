@@ -42,7 +42,10 @@ def generate_dataset(params: SynthesizeParams, out_dir: str | Path, workers: int
     Pairs are rendered in ``workers`` processes (0: one per CPU); each pair's seed depends on
     the flight and its index only, so the files do not depend on the number of workers. The
     folder is written under a temporary name and renamed at the end, so an interrupted run
-    leaves no half-written dataset.
+    leaves no half-written dataset. The files' bytes depend on ``params`` alone, not on the
+    machine, the time or the number of workers (issue 14: the renderer's arithmetic is exact, see
+    :mod:`xspec.data.synthetic.exact`, and :class:`~xspec.data.hdf5.PairWriter` writes
+    reproducible files).
 
     Returns:
         {"train_pairs": int, "test_pairs": int, "bytes": int}

@@ -215,21 +215,40 @@ def read_labels(path: str | Path, keys: Iterable[str] | None = None) -> dict[str
     return out
 
 
+# The file format PairWriter writes, pinned so that the bytes do not follow h5py's defaults: the
+# oldest object formats that hold the data (readable by any HDF5 >= 1.8), never formats newer
+# than HDF5 1.12's.
+LIBVER = ("earliest", "v112")
+
+
+def _create_file(path: Path) -> h5py.File:
+    return h5py.File(path, "w", libver=LIBVER, track_order=False)
+
+
+def _create_dataset(group: h5py.Group, name: str, data: np.ndarray) -> None:
+    """Contiguous, unfiltered, no timestamps: bytes that depend on the data alone."""
+    group.create_dataset(name, data=data, track_times=False, track_order=False)
+
+
 class PairWriter:
     """Write an image file and its label file in the MultiPoint layout, pair by pair.
 
-    Images are stored as float32, chunked per image, with shuffle + gzip: the synthetic images
-    compress well, and a reader needs nothing but h5py.
+    The files' bytes depend on the pairs written and their order only, not on the time, the
+    machine or the order of the attributes: images are float32, contiguous and uncompressed
+    (gzip's output depends on the zlib the system's HDF5 loads, which differs between Linux
+    distributions, so compressed files did not reproduce), datasets carry no timestamps, the
+    format version is pinned (:data:`LIBVER`) and attributes are written sorted by name. A reader
+    needs nothing but h5py.
     """
 
     def __init__(self, images: str | Path, labels: str | Path | None = None) -> None:
         self.images_path, self.labels_path = Path(images), None if labels is None else Path(labels)
         self.images_path.parent.mkdir(parents=True, exist_ok=True)
-        self._images = h5py.File(self.images_path, "w")
+        self._images = _create_file(self.images_path)
         self._labels = None
         if self.labels_path is not None:
             self.labels_path.parent.mkdir(parents=True, exist_ok=True)
-            self._labels = h5py.File(self.labels_path, "w")
+            self._labels = _create_file(self.labels_path)
 
     def write(
         self,
@@ -244,23 +263,16 @@ class PairWriter:
         if key in self._images:
             raise DatasetError(f"{path}: group {key!r} written twice")
         images = _checked_pair(path, key, optical, thermal)
-        group = self._images.create_group(key)
+        group = self._images.create_group(key, track_order=False)
         for name, img in zip(SPECTRA, images, strict=True):
-            group.create_dataset(
-                name,
-                data=img,
-                chunks=img.shape,
-                compression="gzip",
-                compression_opts=4,
-                shuffle=True,
-            )
-        for k, v in (attrs or {}).items():
-            group.attrs[k] = v
+            _create_dataset(group, name, img)
+        for k in sorted(attrs or {}):
+            group.attrs[k] = attrs[k]
         if self._labels is not None:
             if keypoints is None:
                 raise DatasetError(f"{self.labels_path}: group {key!r}: keypoints missing")
             kp = _check_keypoints(np.asarray(keypoints), self.labels_path, key)
-            self._labels.create_group(key).create_dataset("keypoints", data=kp)
+            _create_dataset(self._labels.create_group(key, track_order=False), "keypoints", kp)
 
     def close(self) -> None:
         self._images.close()
