@@ -26,8 +26,9 @@ bends) that are unoccluded and show two-dimensional structure in both renderings
 
 Modules: ``flight`` (flight conditions, pair seeds), ``materials`` (the material table), ``sun``
 (sun position, irradiance, air temperature), ``layout`` (scene geometry), ``texture``, ``shadows``,
-``visible`` and ``thermal`` (the two renderings), ``labels`` (keypoint selection) and ``render``
-(one pair, one flight).
+``visible`` and ``thermal`` (the two renderings), ``labels`` (keypoint selection), ``render``
+(one pair, one flight) and ``exact`` (the numerics: filters, resampling and elementary functions
+built from IEEE-exact operations, so a pair's bytes are the same on every CPU).
 """
 
 from __future__ import annotations

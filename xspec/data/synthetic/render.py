@@ -34,7 +34,9 @@ def render_pair(
 
     The geometry depends on ``seed`` only; ``flight`` sets the time of day and haze, so the same
     seed under another flight shows the same place at another time. Deterministic: the same
-    arguments give bit-identical arrays.
+    arguments give bit-identical arrays, on every machine (the renderer's arithmetic is
+    :mod:`~xspec.data.synthetic.exact`'s; OpenCV only draws the geometry and takes maxima,
+    integer and order-free operations that no CPU dispatch can change).
     """
     if height < 32 or width < 32:
         raise ValueError(

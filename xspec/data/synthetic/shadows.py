@@ -5,7 +5,10 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from xspec.data.synthetic import exact
 from xspec.data.synthetic.layout import LAYER_BUILDING, Scene
+
+_SIN_5_DEG = float(exact.sin(np.deg2rad(5.0)))
 
 
 def shadow_mask(scene: Scene, sun: np.ndarray) -> np.ndarray:
@@ -14,7 +17,7 @@ def shadow_mask(scene: Scene, sun: np.ndarray) -> np.ndarray:
     if sun[2] <= 0.0:
         return mask.astype(np.float32)
     # shadow geometry uses at least 5 degrees of elevation, so dusk shadows stay finite
-    along = sun[:2] / max(sun[2], np.sin(np.deg2rad(5.0)))
+    along = sun[:2] / max(float(sun[2]), _SIN_5_DEG)
     for poly, h in scene.polygons:
         hull = cv2.convexHull(np.round(np.concatenate([poly, poly - h * along])).astype(np.int32))
         cv2.fillConvexPoly(mask, hull, 1)

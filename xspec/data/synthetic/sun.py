@@ -1,11 +1,19 @@
-"""Sun position, irradiance and air temperature over the day of a flight."""
+"""Sun position, irradiance and air temperature over the day of a flight.
+
+The elementary functions come from :mod:`xspec.data.synthetic.exact`, so the sun (and with it
+every rendered pixel) is the same on every CPU.
+"""
 
 from __future__ import annotations
 
 import numpy as np
 
+from xspec.data.synthetic import exact
+
 LATITUDE = np.deg2rad(47.4)  # the MultiPoint flights were flown in Switzerland
 DECLINATION = np.deg2rad(15.0)  # late spring
+_SIN_LAT, _COS_LAT = float(exact.sin(LATITUDE)), float(exact.cos(LATITUDE))
+_SIN_DEC, _COS_DEC = float(exact.sin(DECLINATION)), float(exact.cos(DECLINATION))
 
 
 def sun_vector(hour: float | np.ndarray, heading: float) -> np.ndarray:
@@ -15,17 +23,13 @@ def sun_vector(hour: float | np.ndarray, heading: float) -> np.ndarray:
     in radians. Returns (3,) or (K, 3); z < 0 means the sun is below the horizon.
     """
     hour_angle = np.deg2rad(15.0 * (np.asarray(hour, dtype=np.float64) - 12.0))
-    sin_el = np.sin(LATITUDE) * np.sin(DECLINATION) + np.cos(LATITUDE) * np.cos(
-        DECLINATION
-    ) * np.cos(hour_angle)
-    cos_el = np.sqrt(np.clip(1.0 - sin_el**2, 0.0, 1.0))
-    # azimuth from north, clockwise (east positive): afternoon sun in the west
-    east = -np.cos(DECLINATION) * np.sin(hour_angle)
-    north = np.cos(LATITUDE) * np.sin(DECLINATION) - np.sin(LATITUDE) * np.cos(
-        DECLINATION
-    ) * np.cos(hour_angle)
-    azimuth = np.arctan2(east, north) - heading
-    return np.stack([np.sin(azimuth) * cos_el, -np.cos(azimuth) * cos_el, sin_el], axis=-1)
+    cos_ha = exact.cos(hour_angle)
+    sin_el = _SIN_LAT * _SIN_DEC + _COS_LAT * _COS_DEC * cos_ha
+    cos_el = np.sqrt(np.clip(1.0 - sin_el * sin_el, 0.0, 1.0))
+    east = -_COS_DEC * exact.sin(hour_angle)
+    north = _COS_LAT * _SIN_DEC - _SIN_LAT * _COS_DEC * cos_ha
+    azimuth = exact.arctan2(east, north) - heading
+    return np.stack([exact.sin(azimuth) * cos_el, -exact.cos(azimuth) * cos_el, sin_el], axis=-1)
 
 
 def sun_irradiance(sin_el: float | np.ndarray) -> np.ndarray:
@@ -35,16 +39,16 @@ def sun_irradiance(sin_el: float | np.ndarray) -> np.ndarray:
     """
     s = np.asarray(sin_el, dtype=np.float64)
     horizon = np.clip(s / 0.03, 0.0, 1.0)
-    return horizon * np.exp(-0.2 / np.maximum(s, 0.05))
+    return horizon * exact.exp(-0.2 / np.maximum(s, 0.05))
 
 
 def sky_irradiance(sin_el: float) -> float:
     """Diffuse sky light, through civil twilight down to a faint night floor."""
-    el_deg = np.rad2deg(np.arcsin(np.clip(sin_el, -1.0, 1.0)))
-    twilight = 1.0 / (1.0 + np.exp(-(el_deg + 3.0) / 1.5))
+    el_deg = np.rad2deg(exact.arcsin(np.clip(sin_el, -1.0, 1.0)))
+    twilight = 1.0 / (1.0 + exact.exp(-(el_deg + 3.0) / 1.5))
     return float(0.22 * twilight * (0.35 + 0.65 * np.sqrt(max(sin_el, 0.0))) + 0.004)
 
 
 def air_temperature(hour: float) -> float:
     """Diurnal air temperature [deg C], minimum near sunrise, maximum mid-afternoon."""
-    return 14.0 + 7.0 * np.cos(2.0 * np.pi * (hour - 15.0) / 24.0)
+    return float(14.0 + 7.0 * exact.cos(2.0 * np.pi * (hour - 15.0) / 24.0))

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
+from xspec.data.synthetic import exact
 from xspec.data.synthetic.layout import Parcels, Scene
 from xspec.data.synthetic.materials import material_arrays
 
@@ -13,7 +13,7 @@ def smooth_noise(rng: np.random.Generator, height: int, width: int, cell: float)
     """Zero-mean, unit-ish std noise (H, W) float32 with correlation length ~``cell`` px."""
     gh, gw = max(int(height / cell) + 2, 2), max(int(width / cell) + 2, 2)
     coarse = rng.standard_normal((gh, gw)).astype(np.float32)
-    return cv2.resize(coarse, (width, height), interpolation=cv2.INTER_CUBIC)
+    return exact.resize(coarse, height, width, "cubic")
 
 
 def albedo_texture(

@@ -7,9 +7,9 @@ parcel and texture terms, with ``q`` the solar load on the surface and ``A_m``, 
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
+from xspec.data.synthetic import exact
 from xspec.data.synthetic.layout import Parcels, Scene
 from xspec.data.synthetic.materials import MaterialId, material_arrays
 from xspec.data.synthetic.shadows import shadow_mask
@@ -54,9 +54,7 @@ def surface_temperature(
 
     # solar load per parcel, each material with its own thermal lag
     suns = sun_vector(hour - table.lag_h[material], heading)  # (P, 3)
-    load = np.clip(np.einsum("pk,pk->p", parcels.normal, suns), 0.0, None) * sun_irradiance(
-        suns[:, 2]
-    )
+    load = np.clip(exact.dot3(parcels.normal, suns), 0.0, None) * sun_irradiance(suns[:, 2])
     heat = table.heating[material] * load
     # brighter (drier, sparser) parcels of a natural material heat more by day; paved ones less
     bright = parcels.albedo_z * table.moisture_coupling[material]
@@ -96,7 +94,7 @@ def render_thermal(
     emissivity = material_arrays().emissivity[parcels.material][scene.parcel]
     t_sky = t_air - 25.0
     apparent = (emissivity * surface + (1.0 - emissivity) * t_sky).astype(np.float32)
-    apparent = cv2.GaussianBlur(apparent, (0, 0), HEAT_DIFFUSION_SIGMA)
+    apparent = exact.gaussian_blur(apparent, HEAT_DIFFUSION_SIGMA)
     image = _sensor(rng, apparent)
     lo, hi = np.percentile(image, [1.0, 99.0])
     return np.clip((image - lo) / max(hi - lo, 1e-6), 0.0, 1.0).astype(np.float32)
@@ -107,14 +105,15 @@ def _sensor(rng: np.random.Generator, apparent: np.ndarray) -> np.ndarray:
     optics, sampling, non-uniformity and noise at sensor resolution, upsampled back to (H, W)."""
     h, w = apparent.shape
     sh, sw = int(round(h / THERMAL_DOWNSAMPLE)), int(round(w / THERMAL_DOWNSAMPLE))
-    sensor = cv2.resize(apparent, (sw, sh), interpolation=cv2.INTER_AREA)
-    sensor = cv2.GaussianBlur(sensor, (0, 0), THERMAL_PSF_SIGMA)
+    sensor = exact.resize(apparent, sh, sw, "area")
+    sensor = exact.gaussian_blur(sensor, THERMAL_PSF_SIGMA)
     yy, xx = np.mgrid[0:sh, 0:sw].astype(np.float32)
-    r2 = ((xx - sw / 2) / (sw / 2)) ** 2 + ((yy - sh / 2) / (sh / 2)) ** 2
+    u, v = (xx - sw / 2) / (sw / 2), (yy - sh / 2) / (sh / 2)
+    r2 = u * u + v * v
     gradient = rng.normal(0, 0.8) * (xx / sw - 0.5) + rng.normal(0, 0.8) * (yy / sh - 0.5)
     sensor = sensor - VIGNETTE * rng.uniform(0.5, 1.5) * r2 + gradient
     sensor = (
         sensor + FPN_COLUMN * rng.standard_normal((1, sw)) + FPN_ROW * rng.standard_normal((sh, 1))
     )
     sensor = sensor + NETD * rng.standard_normal((sh, sw))
-    return cv2.resize(sensor.astype(np.float32), (w, h), interpolation=cv2.INTER_LINEAR)
+    return exact.resize(sensor.astype(np.float32), h, w, "linear")

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
+from xspec.data.synthetic import exact
 from xspec.data.synthetic.layout import Parcels, Scene
 from xspec.data.synthetic.shadows import shadow_mask
 from xspec.data.synthetic.sun import sky_irradiance, sun_irradiance
@@ -33,18 +33,19 @@ def render_visible(
     albedo = np.where(rows > 0, base * (1.0 - rows) + soil * rows, stripes) * (1.0 + noise)
     albedo = np.clip(albedo, 0.01, 1.0)
 
-    shadow = cv2.GaussianBlur(shadow_mask(scene, sun), (0, 0), 0.8)
-    incidence = np.clip(parcels.normal @ sun, 0.0, None)[scene.parcel]
+    shadow = exact.gaussian_blur(shadow_mask(scene, sun), 0.8)
+    incidence = np.clip(exact.dot3(parcels.normal, sun), 0.0, None)[scene.parcel]
     direct = sun_irradiance(sun[2]) * incidence * (1.0 - shadow)
     sky = sky_irradiance(sun[2]) * (1.0 - 0.1 * shadow)
     radiance = albedo * (direct + sky)
 
     gain = min(0.20 / float(radiance.mean()), 40.0)  # auto-exposure with a maximum gain
     signal = radiance * gain
-    noise_std = np.sqrt(0.0002 * signal + (0.0006 * gain) ** 2)
+    read = 0.0006 * gain
+    noise_std = np.sqrt(0.0002 * signal + read * read)
     signal = signal + noise_std * rng.standard_normal((h, w)).astype(np.float32)
-    image = np.clip(signal, 0.0, 1.0) ** (1.0 / 2.2)
+    image = exact.unit_power(np.clip(signal, 0.0, 1.0), 1.0 / 2.2)  # gamma
     airlight = min(1.8 * float(image.mean()), 0.85)
     image = (1.0 - haze) * image + haze * airlight
-    image = cv2.GaussianBlur(image.astype(np.float32), (0, 0), 0.5)
+    image = exact.gaussian_blur(image.astype(np.float32), 0.5)
     return np.clip(image, 0.0, 1.0).astype(np.float32)

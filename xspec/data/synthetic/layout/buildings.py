@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from xspec.data.synthetic.layout.geometry import box, rot
+from xspec.data.synthetic import exact
+from xspec.data.synthetic.layout.geometry import box
 from xspec.data.synthetic.layout.scene import LAYER_BUILDING, LAYER_YARD, Scene
 from xspec.data.synthetic.materials import MaterialId
 
@@ -21,10 +22,11 @@ def farmyards(rng: np.random.Generator, scene: Scene, height: int, width: int) -
             scene.corners.append((x, y, LAYER_YARD))
         for _ in range(int(rng.integers(2, 7))):
             offset = rng.uniform(-0.4, 0.4, 2) * size
-            building(rng, scene, centre + rot(theta) @ offset, theta + rng.choice([0.0, np.pi / 2]))
+            turn = rng.choice([0.0, np.pi / 2])
+            building(rng, scene, centre + exact.rotate(offset, theta), theta + turn)
         for _ in range(int(rng.integers(2, 7))):
             offset = rng.uniform(-0.45, 0.45, 2) * size
-            shed(rng, scene, centre + rot(theta) @ offset, theta + rng.normal(0, 0.1))
+            shed(rng, scene, centre + exact.rotate(offset, theta), theta + rng.normal(0, 0.1))
     for _ in range(int(rng.integers(3, 13))):
         centre = np.array([width, height]) * rng.uniform(0.05, 0.95, 2)
         shed(rng, scene, centre, rng.uniform(0, np.pi))
@@ -53,7 +55,7 @@ def building(rng: np.random.Generator, scene: Scene, centre: np.ndarray, theta: 
         offset = np.array(
             [side * (size[0] - wing[0]) / 2, (wing[1] - size[1]) / 2 * rng.choice([-1.0, 1.0])]
         )
-        wings.append((centre + rot(theta) @ offset, wing))
+        wings.append((centre + exact.rotate(offset, theta), wing))
     height_px = rng.uniform(8, 22)
     metal = rng.uniform() < 0.3
     flat = rng.uniform() < 0.25
@@ -81,7 +83,8 @@ def _pitched_roof(
     along the long axis, each with its tilted unit normal (3,)."""
     long_x = size[0] >= size[1]
     pitch = np.deg2rad(rng.uniform(25, 40))
-    axis = rot(theta) @ (np.array([0.0, 1.0]) if long_x else np.array([1.0, 0.0]))
+    axis = exact.rotate(np.array([0.0, 1.0]) if long_x else np.array([1.0, 0.0]), theta)
+    sin_p, cos_p = float(exact.sin(pitch)), float(exact.cos(pitch))
     a, b, c, d = footprint
     halves = [
         np.array([a, b, (b + c) / 2, (a + d) / 2]),
@@ -94,6 +97,6 @@ def _pitched_roof(
         ]
     roof = []
     for sign, half in zip((-1.0, 1.0), halves, strict=True):
-        normal = (sign * np.sin(pitch) * axis[0], sign * np.sin(pitch) * axis[1], np.cos(pitch))
+        normal = (sign * sin_p * axis[0], sign * sin_p * axis[1], cos_p)
         roof.append((normal, half))
     return roof

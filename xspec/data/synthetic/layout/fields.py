@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from xspec.data.synthetic.layout.geometry import cuts, rot
+from xspec.data.synthetic import exact
+from xspec.data.synthetic.layout.geometry import cuts
 from xspec.data.synthetic.layout.scene import LAYER_GROUND, Scene
 from xspec.data.synthetic.materials import FIELD_MATERIALS, MaterialId
 
@@ -16,12 +17,12 @@ def fields(rng: np.random.Generator, scene: Scene, height: int, width: int) -> l
     """
     theta = rng.uniform(0, np.pi)
     centre = np.array([width / 2, height / 2]) + rng.uniform(-40, 40, 2)
-    extent = 0.5 * np.hypot(height, width) + 60
+    extent = 0.5 * exact.norm2(np.array([height, width])) + 60
     us = cuts(rng, extent, 70, 230)
     vs = cuts(rng, extent, 55, 200)
     uu, vv = np.meshgrid(us, vs)
     nodes = np.stack([uu, vv], -1) + rng.normal(0, 4.0, size=uu.shape + (2,))
-    nodes = nodes @ rot(theta).T + centre  # (V, U, 2) image coordinates
+    nodes = exact.rotate(nodes, theta) + centre  # (V, U, 2) image coordinates
     kinds = [material for material, _ in FIELD_MATERIALS]
     odds = [p for _, p in FIELD_MATERIALS]
     for j in range(len(vs) - 1):
@@ -80,7 +81,7 @@ def rows(
         spacing, duty, depth = rng.uniform(14.0, 30.0), 0.5, -rng.uniform(0.0, 0.35)
     angle = theta + rng.choice([0.0, np.pi / 2]) + rng.normal(0, 0.03)
     yy, xx = np.mgrid[y0:y1, x0:x1].astype(np.float32)
-    phase = (xx * np.cos(angle) + yy * np.sin(angle)) / spacing + rng.uniform()
+    phase = (xx * exact.cos(angle) + yy * exact.sin(angle)) / spacing + rng.uniform()
     profile = np.clip((np.abs((phase % 1.0) - 0.5) * 2.0 - (1.0 - duty)) / 0.15 + 0.5, 0.0, 1.0)
     inside = scene.parcel[y0:y1, x0:x1] == pid
     scene.rows[y0:y1, x0:x1][inside] = (depth * profile)[inside]

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from xspec.data.synthetic import exact
+
 
 def rot(theta: float) -> np.ndarray:
-    """Rotation matrix (2, 2) by ``theta`` radians."""
-    c, s = np.cos(theta), np.sin(theta)
+    """Rotation matrix (2, 2) by ``theta`` radians (the layout rotates points with
+    :func:`~xspec.data.synthetic.exact.rotate`, the same map without BLAS)."""
+    c, s = float(exact.cos(theta)), float(exact.sin(theta))
     return np.array([[c, -s], [s, c]])
 
 
@@ -17,7 +20,7 @@ def box(centre: np.ndarray, size: np.ndarray, theta: float) -> np.ndarray:
     local = np.array(
         [[-half[0], -half[1]], [half[0], -half[1]], [half[0], half[1]], [-half[0], half[1]]]
     )
-    return centre + local @ rot(theta).T
+    return centre + exact.rotate(local, theta)
 
 
 def cuts(rng: np.random.Generator, extent: float, lo: float, hi: float) -> np.ndarray:
@@ -31,9 +34,9 @@ def polyline(rng: np.random.Generator, height: int, width: int, bends: int) -> n
     """A gently bending line crossing the image, (bends + 2, 2) float (x, y)."""
     centre = np.array([width, height]) * rng.uniform(0.2, 0.8, 2)
     direction = rng.uniform(0, 2 * np.pi)
-    length = np.hypot(height, width) * 1.4
+    length = exact.norm2(np.array([height, width])) * 1.4
     ts = np.linspace(-0.5, 0.5, bends + 2) * length
-    d = np.array([np.cos(direction), np.sin(direction)])
+    d = np.array([float(exact.cos(direction)), float(exact.sin(direction))])
     n = np.array([-d[1], d[0]])
     offsets = np.concatenate([[0.0], rng.normal(0, 25, bends), [0.0]])
     return centre + ts[:, None] * d + offsets[:, None] * n

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from xspec.data.synthetic import exact
 from xspec.data.synthetic.layout.scene import LAYER_TREE, Scene
 from xspec.data.synthetic.materials import MaterialId
 
@@ -26,7 +27,7 @@ def trees(
         line = grid_lines[k]
         seg = int(rng.integers(0, len(line) - 1))
         a, b = line[seg], line[seg + 1]
-        steps = max(int(np.linalg.norm(b - a) / 5), 2)
+        steps = max(int(exact.norm2(b - a) / 5), 2)
         for t in np.linspace(0.05, 0.95, steps):
             x, y = a + t * (b - a) + rng.normal(0, 1.0, 2)
             discs.append((x, y, rng.uniform(3, 5)))
