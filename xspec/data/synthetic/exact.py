@@ -435,10 +435,19 @@ def _power_table(p: float, n: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def unit_power(x: np.ndarray, p: float, intervals: int = 4096) -> np.ndarray:
-    """x**p (float32) for x in [0, 1], fast: linear between the values at ``intervals`` + 1
-    points evenly spaced in sqrt(x). For p = 1/2.2 the error is below 2e-5 near 0 and below
+    """x**p (float32) for x (H, W) in [0, 1], fast: linear between the values at ``intervals``
+    + 1 points evenly spaced in sqrt(x). For p = 1/2.2 the error is below 2e-5 near 0 and below
     2e-7 above x = 1e-4."""
-    t = np.sqrt(np.clip(np.asarray(x, dtype=np.float32), 0.0, 1.0)) * np.float32(intervals)
-    i = np.minimum(t.astype(np.int32), intervals - 1)
+    x = np.asarray(x)
     base, slope = _power_table(float(p), intervals)
-    return np.take(base, i) + (t - i.astype(np.float32)) * np.take(slope, i)
+    out = np.empty(x.shape, np.float32)
+    for i in range(0, x.shape[0], BLOCK_ROWS):
+        t = np.sqrt(np.clip(x[i : i + BLOCK_ROWS], 0.0, 1.0).astype(np.float32))
+        t *= np.float32(intervals)
+        k = t.astype(np.int32)
+        np.minimum(k, intervals - 1, out=k)
+        t -= k.astype(np.float32)  # the position within the interval, exact
+        t *= np.take(slope, k)
+        t += np.take(base, k)
+        out[i : i + BLOCK_ROWS] = t
+    return out
