@@ -27,7 +27,6 @@ from xspec.registration import (
 )
 from xspec.registration.pipelines import extract_and_match
 from xspec.registration.ransac import (
-    PREVIEW_SIZE,
     minimal_homographies,
     reprojection_errors,
     weighted_ransac_batch,
@@ -423,9 +422,8 @@ class TestWeightedRansac:
         idx = sample_minimal_sets(exactly_four, 20, torch.Generator().manual_seed(0))
         assert (idx.sort(dim=1).values == torch.tensor([1, 2, 3, 4])).all()
 
-    def test_many_matches_preview(self) -> None:
-        # Beyond 4 * PREVIEW_SIZE matches hypotheses are first scored on a subset.
-        n = 5 * PREVIEW_SIZE
+    def test_many_matches(self) -> None:
+        n = 640
         h, src, dst, is_inlier = _ransac_problem(n=n, inlier_ratio=0.3)
         result = weighted_ransac(
             src, dst, torch.ones(n, dtype=DOUBLE), 3.0, generator=torch.Generator().manual_seed(0)

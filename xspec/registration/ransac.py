@@ -1,29 +1,70 @@
-"""RANSAC for homographies whose minimal samples are drawn in proportion to match weights.
+"""RANSAC for homographies whose minimal samples are drawn in proportion to match weights, with
+local optimisation (LO-RANSAC) and an iteration count that honours the confidence.
 
 Shapes: N correspondences of one image pair, K hypotheses per batch; points are (x, y) pixels.
-Hypotheses are solved and scored in batches of K (batched 4-point DLT, all reprojection errors at
-once); the loop only runs over batches, and stops adaptively once enough samples were drawn for
-the requested confidence under the best inlier ratio so far.
 
-The inlier ratio of the stopping rule is the sampling-weighted one, sum_inliers p / sum p, the
-chance that one weighted draw is an inlier; with uniform weights it is the usual count ratio.
+One call (:func:`weighted_ransac`):
+
+1. The matches are put in a random order and each side is centred on its mean and scaled to a
+   mean distance of sqrt 2; hypotheses are solved and scored in that frame (the threshold
+   scaled with the destination side).
+2. Minimal samples of 4 distinct matches are drawn with probability proportional to the product
+   of their weights (:func:`sample_minimal_sets`), in rounds of ``FIRST_BATCH`` samples that
+   double up to ``ROUND_MAX``.
+3. A sample is a hypothesis only if it passes OpenCV's orientation check: no three of its points
+   collinear, and each of its 4 point triplets keeps its orientation from source to destination,
+   or each flips (a homography with all points on one side of its vanishing line does one or the
+   other). Random outlier samples pass about 1 time in 5; an all-inlier sample passes whatever
+   the weights. Only hypotheses count as iterations, as in ``cv2.findHomography``.
+4. Hypotheses are solved in closed form (H = M_dst adj(M_src), M the map from the canonical
+   projective basis to a sample, written with the sample's triplet determinants) and their
+   inliers counted in parts that grow from ``FIRST_PART``, with a bail-out test once a best
+   model is known (:class:`_Problem`).
+5. Local optimisation (``refine``): whenever a part holds a hypothesis with more inliers than the
+   best so far, it is refitted by the weighted DLT of its inliers (weights: the sampling
+   weights) and re-scored, again while the inlier set grows (at most ``LO_ITERS`` refits); the
+   result competes as the new best.
+6. Adaptive count: after each new best the run stops once k hypotheses make
+   1 - (1 - w^4)^k >= confidence, capped at ``max_iters``. With weighted sampling, w^4 is the
+   probability that one weighted minimal sample is all inliers, e_4(p_I) / e_4(p) (e_4 the 4th
+   elementary symmetric polynomial of the sampling weights of the inliers and of all matches,
+   :func:`all_inlier_probability`), and w its fourth root: for uniform weights this is
+   C(m, 4) / C(n, 4), about (m / n)^4. It is not the weighted share of inliers, sum_I p / sum p,
+   whose 4th power overrates the samples when the weight sits on few matches (4 distinct ones
+   are drawn). Not counting the samples the orientation check rejects only makes the bound
+   cautious: those are almost never all inliers.
+
+The per-hypothesis algebra is small, so it runs in numpy on the CPU with one OpenBLAS thread:
+torch dispatch, and thread pools that wake for arrays of a few hundred numbers (on a busy
+machine, milliseconds per operation), cost more than the arithmetic. Tensors come in and go out
+on their device; the randomness comes from the torch generator (one 63-bit draw per call seeds
+numpy's PCG64).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 from typing import NamedTuple
 
+import numpy as np
 import torch
+from threadpoolctl import ThreadpoolController
 from torch import Tensor
 
 from xspec.geometry import transform_points
-from xspec.registration.estimate import weighted_dlt
 
 SAMPLE_SIZE = 4
-FIRST_BATCH = 128  # hypotheses in the first batch (a batch costs little more than its overhead)
-PREVIEW_SIZE = 128  # matches every hypothesis is first scored on, when there are many more
-PREVIEW_KEEP = 8  # hypotheses of a batch then scored on all matches
+FIRST_BATCH = 64  # minimal samples of the first round; rounds double up to ROUND_MAX
+ROUND_MAX = 2048  # most minimal samples drawn in one round
+FIRST_PART = 8  # hypotheses counted before the first local optimisation; parts then double
+SCORE_CHUNK = 64  # hypotheses in one matrix product (K x 3 x N float32)
+STAGES = (128, 512)  # matches counted before each bail-out test (when there are twice as many)
+BAIL_OUT_Z = 3.1  # z of the bail-out bound: a hypothesis as good as the best is dropped < 1e-3
+LO_ITERS = 10  # most refits of one local optimisation
+MAX_DRAWS_PER_ITER = 20  # minimal samples drawn per allowed hypothesis, at most
+COLLINEAR_TOL = 1e-10  # |triplet determinant| in a normalised frame at or below which: collinear
+_SQRT2 = math.sqrt(2.0)
 
 
 class RansacResult(NamedTuple):
@@ -33,7 +74,7 @@ class RansacResult(NamedTuple):
         homography: (3, 3) src -> dst, H[2, 2] = 1; identity if not ok.
         inliers: (N,) bool, reprojection error of the returned homography below the threshold.
         ok: whether a non-degenerate hypothesis with at least 4 inliers was found.
-        iterations: number of hypotheses drawn.
+        iterations: hypotheses evaluated (minimal samples that passed the orientation check).
     """
 
     homography: Tensor
@@ -55,120 +96,409 @@ def ransac_iterations(
     return math.log(1.0 - confidence) / math.log1p(-p_good)
 
 
+def all_inlier_probability(probs: np.ndarray, inliers: np.ndarray) -> float:
+    """Probability that a minimal sample of :func:`sample_minimal_sets` is all inliers.
+
+    A set of 4 distinct matches is drawn with probability proportional to the product of its
+    weights, so the probability is e_4(p_I) / e_4(p), e_4 the 4th elementary symmetric
+    polynomial (Newton's identities on the power sums of the weights normalised to sum 1). Where
+    e_4(p) is lost in rounding (the weight sits on about 4 matches) it is (sum_I p / sum p)^4.
+
+    Args:
+        probs: (N,) float64 non-negative weights.
+        inliers: (N,) bool.
+    """
+    total = float(probs.sum())
+    if not total > 0.0:
+        return 0.0
+    return _Weights(probs / total).all_inlier_probability(inliers)
+
+
+class _Weights:
+    """Sampling weights normalised to sum 1, with e_4 of all of them computed once."""
+
+    def __init__(self, p: np.ndarray) -> None:
+        self.p = p
+        self.uniform = bool(p.min() == p.max())
+        self.e4 = 0.0 if self.uniform else _e4(p)
+
+    def all_inlier_probability(self, inliers: np.ndarray) -> float:
+        m, n = int(np.count_nonzero(inliers)), len(self.p)
+        if self.uniform:  # C(m, 4) / C(n, 4)
+            return math.prod(max(m - i, 0) / (n - i) for i in range(SAMPLE_SIZE))
+        p_in = self.p[inliers]
+        if self.e4 <= 1e-12:
+            return min(float(p_in.sum()), 1.0) ** SAMPLE_SIZE
+        return min(max(_e4(p_in) / self.e4, 0.0), 1.0)
+
+
+def _e4(p: np.ndarray) -> float:
+    p2 = p * p
+    s1, s2, s3, s4 = float(p.sum()), float(p2.sum()), float(p2 @ p), float(p2 @ p2)
+    e2 = (s1 * s1 - s2) / 2.0
+    e3 = (e2 * s1 - s1 * s2 + s3) / 3.0
+    return (e3 * s1 - e2 * s2 + s1 * s3 - s4) / 4.0
+
+
+# --- randomness and sampling --------------------------------------------------------------------
+
+
+def _numpy_rng(generator: torch.Generator | None) -> np.random.Generator:
+    """numpy's PCG64 seeded by one 63-bit draw of ``generator`` (torch's default if None)."""
+    device = generator.device if generator is not None else "cpu"
+    seed = int(torch.randint(0, 2**63 - 1, (1,), generator=generator, device=device))
+    return np.random.Generator(np.random.PCG64(seed))
+
+
+class _Sampler:
+    """Minimal samples of 4 distinct indices, a 4-set drawn in proportion to its weight product.
+
+    Each sample is 4 draws with replacement (by inverting the cumulative sum of the weights, or
+    uniform integers for uniform weights); samples holding an index twice are drawn again. That
+    draws a set of 4 distinct matches with probability proportional to the product of their
+    weights. The few samples still repeating after 8 redraws (possible only when the weight sits
+    on very few matches) are 4 sequential draws without replacement instead (the Gumbel top 4 of
+    the log weights), close to but not the same distribution.
+    """
+
+    def __init__(self, probs: np.ndarray, rng: np.random.Generator, uniform: bool) -> None:
+        self.probs = probs
+        self.n = len(probs)
+        self.uniform = uniform
+        self.cdf = np.cumsum(probs)
+        self.total = float(self.cdf[-1])
+        self.last = int(np.flatnonzero(probs > 0)[-1])  # guards u * total rounding up
+        self.rng = rng
+
+    def _draw(self, k: int) -> np.ndarray:
+        if self.uniform:
+            return self.rng.integers(0, self.n, (k, SAMPLE_SIZE))
+        u = self.rng.random((k, SAMPLE_SIZE))
+        u *= self.total
+        idx = np.searchsorted(self.cdf, u, side="right")
+        return np.minimum(idx, self.last, out=idx)
+
+    def __call__(self, num: int) -> np.ndarray:
+        idx = self._draw(num)
+        for _ in range(8):
+            repeats = _has_repeats(idx)
+            count = int(np.count_nonzero(repeats))
+            if count == 0:
+                return idx
+            idx[repeats] = self._draw(count)
+        repeats = _has_repeats(idx)
+        count = int(np.count_nonzero(repeats))
+        if count:
+            with np.errstate(divide="ignore"):
+                log_p = np.log(self.probs)
+            keys = log_p - np.log(-np.log(self.rng.random((count, self.n))))
+            idx[repeats] = np.argsort(-keys, axis=1, kind="stable")[:, :SAMPLE_SIZE]
+        return idx
+
+
+def _has_repeats(idx: np.ndarray) -> np.ndarray:
+    """(K, 4) indices -> (K,) bool, a row holds an index twice."""
+    ordered = np.sort(idx, axis=1)
+    return (ordered[:, 1:] == ordered[:, :-1]).any(axis=1)
+
+
 def sample_minimal_sets(
     sample_weights: Tensor, num: int, generator: torch.Generator | None = None
 ) -> Tensor:
     """``num`` minimal samples of 4 distinct indices, drawn in proportion to ``sample_weights``
-    (N,) (at least 4 positive): (num, 4) int64.
+    (N,) (at least 4 positive): (num, 4) int64 on the weights' device.
 
-    Each sample is 4 draws with replacement, by inverting the weights' cumulative sum (cheap: 4
-    uniforms per sample); samples with a repeated index are drawn again. A set of 4 distinct
-    matches is therefore drawn with probability proportional to the product of their weights
-    (for uniform weights: uniformly, as in plain RANSAC). This is close to, but not the same as,
-    4 sequential draws without replacement (``torch.multinomial``), which the few samples still
-    repeating after 8 redraws (possible only when the weight sits on very few matches) use.
+    A set of 4 distinct matches is drawn with probability proportional to the product of their
+    weights (for uniform weights: uniformly, as in plain RANSAC); see :class:`_Sampler` for the
+    rare exception. The randomness comes from ``generator`` as in :func:`weighted_ransac`.
     """
-    return _MinimalSampler(sample_weights, generator)(num)
+    probs = sample_weights.detach().double().cpu().numpy()
+    sampler = _Sampler(probs, _numpy_rng(generator), bool(probs.min() == probs.max()))
+    return torch.from_numpy(sampler(num)).to(sample_weights.device)
 
 
-class _MinimalSampler:
-    """:func:`sample_minimal_sets` with the cumulative sum computed once for many batches."""
+# --- minimal solver -----------------------------------------------------------------------------
 
-    def __init__(self, sample_weights: Tensor, generator: torch.Generator | None) -> None:
-        self.probs = sample_weights.double()
-        self.cdf = self.probs.cumsum(0)
-        # guards u * total rounding up to the total
-        self.last = int(torch.nonzero(self.probs > 0)[-1])
-        self.generator = generator
-
-    def _draw(self, k: int) -> Tensor:
-        u = torch.rand(
-            k, SAMPLE_SIZE, dtype=torch.float64, device=self.cdf.device, generator=self.generator
-        )
-        return torch.searchsorted(self.cdf, u.mul_(self.cdf[-1]), right=True).clamp_max_(self.last)
-
-    def __call__(self, num: int) -> Tensor:
-        idx = self._draw(num)
-        for _ in range(8):
-            repeats = _has_repeats(idx)
-            if not bool(repeats.any()):
-                return idx
-            idx[repeats] = self._draw(int(repeats.sum()))
-        repeats = _has_repeats(idx)
-        if bool(repeats.any()):
-            rows = self.probs.expand(int(repeats.sum()), -1)
-            idx[repeats] = torch.multinomial(
-                rows, SAMPLE_SIZE, replacement=False, generator=self.generator
-            )
-        return idx
+# The triplets (0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3) of a sample as differences of its 4
+# coordinates: columns t and 4 + t of (K, 4) @ _EDGES are p_b - p_a and p_c - p_a of triplet t.
+_EDGES = np.zeros((4, 8))
+for _t, (_a, _b, _c) in enumerate(((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))):
+    _EDGES[_b, _t] += 1.0
+    _EDGES[_a, _t] -= 1.0
+    _EDGES[_c, 4 + _t] += 1.0
+    _EDGES[_a, 4 + _t] -= 1.0
+_LAMBDA_SIGN = np.array([1.0, -1.0, 1.0])
+_J, _K = [1, 2, 0], [2, 0, 1]  # (i, j, k) cyclic
 
 
-def _has_repeats(idx: Tensor) -> Tensor:
-    """(K, 4) indices -> (K,) bool, a row holds an index twice."""
-    ordered = idx.sort(dim=1).values
-    return (ordered[:, 1:] == ordered[:, :-1]).any(dim=1)
+def _minimal_np(
+    xs: np.ndarray, ys: np.ndarray, xd: np.ndarray, yd: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Homographies through 4 correspondences each, in closed form.
+
+    With p_i = (x_i, y_i, 1) and D_abc = det[p_a p_b p_c], the map of the canonical projective
+    basis to a sample is M = [l_0 p_0, l_1 p_1, l_2 p_2], l = (D_123, -D_023, D_013) (up to the
+    factor 1 / D_012), and H = M_dst adj(M_src) = sum_i l'_i l_j l_k p'_i (p_j x p_k)^T over the
+    cyclic (i, j, k), exact up to rounding.
+
+    Args:
+        xs, ys, xd, yd: (K, 4) float64 source and destination coordinates, in a frame where the
+            points spread over about unit distances (normalised).
+
+    Returns:
+        (K, 3, 3) float64 homographies (unit Frobenius norm, arbitrary sign; meaningless where
+        not ``ok``), (K,) bool ``ok``: no three points collinear on either side (a triplet
+        determinant at most ``COLLINEAR_TOL``), finite, and (K,) bool ``consistent``: ok and
+        each triplet keeps, or each flips, its orientation (OpenCV's check).
+    """
+    k = len(xs)
+    ex = np.concatenate([xs, xd]) @ _EDGES
+    ey = np.concatenate([ys, yd]) @ _EDGES
+    dets = ex[:, :4] * ey[:, 4:] - ex[:, 4:] * ey[:, :4]  # (2K, 4), source rows then destination
+    ok = (np.abs(dets) > COLLINEAR_TOL).all(axis=1).reshape(2, k).all(axis=0)
+    same = np.abs(np.sign(dets[:k] * dets[k:]).sum(axis=1)) == SAMPLE_SIZE
+    lam = dets[:, [3, 2, 1]] * _LAMBDA_SIGN
+    lam_s = lam[:k]
+    coeff = lam[k:] * lam_s[:, _J] * lam_s[:, _K]  # (K, 3)
+    # rows i: coeff_i (p_j x p_k) of the homogeneous source points, (K, 3 [i], 3 [column])
+    xj, yj, xk, yk = xs[:, _J], ys[:, _J], xs[:, _K], ys[:, _K]
+    cross = np.stack([yj - yk, xk - xj, xj * yk - xk * yj], axis=-1)
+    cross *= coeff[..., None]
+    # H[r, c] = sum_i p'_i[r] cross[i, c], p'_i = (xd_i, yd_i, 1)
+    dst_h = np.stack([xd[:, :3], yd[:, :3], np.ones((k, 3))], axis=1)  # (K, 3 [r], 3 [i])
+    hom = dst_h @ cross
+    norm = np.sqrt(np.einsum("kij,kij->k", hom, hom))
+    finite = norm > 0.0  # False for nan
+    hom /= np.where(finite, norm, 1.0)[:, None, None]
+    ok &= finite & np.isfinite(norm)
+    return hom, ok, ok & same
 
 
 def minimal_homographies(src: Tensor, dst: Tensor) -> tuple[Tensor, Tensor]:
-    """Homographies through 4 point correspondences each, by one 8 x 8 solve (H[2, 2] = 1).
+    """Homographies through 4 point correspondences each (the RANSAC hypotheses' solver).
 
-    Cheaper than the general weighted DLT for RANSAC hypotheses. Solved in float64 in
-    coordinates centred on and scaled by each sample's own spread, so pixel magnitudes do not
-    hurt the conditioning.
+    Solved in closed form in float64, in coordinates centred on and scaled by each sample's own
+    spread, so pixel magnitudes do not hurt the conditioning.
 
     Args:
         src, dst: (K, 4, 2).
     Returns:
-        (K, 3, 3) in the input dtype (identity where not ok) and (K,) bool ok: False for
-        samples with 3 collinear points on either side, or a singular or non-finite solve.
+        (K, 3, 3) in the input dtype with H[2, 2] = 1 (identity where not ok) and (K,) bool ok:
+        False for samples with 3 collinear points on either side, or a non-finite solution.
     """
-    s, d = src.double(), dst.double()
-    ts, ss = _centre_scale(s)
-    td, sd = _centre_scale(d)
-    ns, nd = (s - ts) * ss, (d - td) * sd
-    x, y = ns[..., 0], ns[..., 1]
-    u, v = nd[..., 0], nd[..., 1]
-    one, zero = torch.ones_like(x), torch.zeros_like(x)
-    rows_u = torch.stack([x, y, one, zero, zero, zero, -u * x, -u * y], -1)
-    rows_v = torch.stack([zero, zero, zero, x, y, one, -v * x, -v * y], -1)
-    a = torch.cat([rows_u, rows_v], dim=1)  # (K, 8, 8)
-    b = torch.cat([u, v], dim=1)
-    h, info = torch.linalg.solve_ex(a, b)
-    hn = torch.cat([h, torch.ones_like(h[:, :1])], dim=1).reshape(-1, 3, 3)
-    # Undo the normalisation, H = T_d^-1 Hn T_s, with T(p) = (p - c) s written out:
-    # right factor scales the first two columns and shifts the third, left factor the rows.
-    cs, cd = ts[:, 0], td[:, 0]  # (K, 2)
-    a, bd = ss[:, 0], sd[:, 0]  # (K, 1)
-    m = torch.cat(
-        [hn[:, :, :2] * a[:, None], hn[:, :, 2:] - a[:, None] * (hn[:, :, :2] @ cs[..., None])], 2
-    )
-    hom = torch.cat([m[:, :2] / bd[:, None] + cd[..., None] * m[:, 2:], m[:, 2:]], 1)
-    hom = hom / hom[:, 2:, 2:]
-    ok = (info == 0) & hom.flatten(1).isfinite().all(dim=1)
-    ok &= ~_collinear_triplets(torch.cat([s, d])).reshape(2, -1).any(dim=0)
-    eye = torch.eye(3, dtype=hom.dtype, device=hom.device)
-    hom = torch.where(ok[:, None, None], hom, eye)
-    return hom.to(src.dtype), ok
+    s = src.detach().double().cpu().numpy()
+    d = dst.detach().double().cpu().numpy()
+    cs, ss = _centre_scale(s)
+    cd, sd = _centre_scale(d)
+    ns, nd = (s - cs[:, None]) * ss[:, None, None], (d - cd[:, None]) * sd[:, None, None]
+    hom, ok, _ = _minimal_np(ns[..., 0], ns[..., 1], nd[..., 0], nd[..., 1])
+    hom = _to_frame(cd, sd, inverse=True) @ hom @ _to_frame(cs, ss)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        hom = hom / hom[:, 2:, 2:]
+    ok &= np.isfinite(hom).all(axis=(1, 2))
+    hom = np.where(ok[:, None, None], hom, np.eye(3))
+    return torch.from_numpy(hom).to(src.device, src.dtype), torch.from_numpy(ok).to(src.device)
 
 
-def _centre_scale(points: Tensor) -> tuple[Tensor, Tensor]:
-    """(K, 4, 2) -> centroid (K, 1, 2) and scale (K, 1, 1) giving a mean distance of sqrt 2."""
-    centre = points.mean(dim=1, keepdim=True)
-    spread = (points - centre).norm(dim=-1).mean(dim=1, keepdim=True)[..., None]
-    return centre, 1.4142135623730951 / spread.clamp_min(1e-12)
+def _centre_scale(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(..., M, 2) -> centroid (..., 2) and scale (...) giving a mean distance of sqrt 2."""
+    centre = points.mean(axis=-2)
+    offset = points - centre[..., None, :]
+    spread = np.sqrt(np.einsum("...i,...i->...", offset, offset)).mean(axis=-1)
+    return centre, _SQRT2 / np.maximum(spread, 1e-12)
 
 
-_TRIPLETS = ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))
+def _to_frame(centre: np.ndarray, scale: np.ndarray | float, inverse: bool = False) -> np.ndarray:
+    """(..., 3, 3) T with T p = (p - centre) scale (or its inverse), centre (..., 2)."""
+    centre, scale = np.asarray(centre), np.asarray(scale, dtype=np.float64)
+    t = np.zeros(centre.shape[:-1] + (3, 3))
+    diagonal = 1.0 / scale if inverse else scale
+    t[..., 0, 0] = t[..., 1, 1] = diagonal
+    t[..., :2, 2] = centre if inverse else -centre * scale[..., None]
+    t[..., 2, 2] = 1.0
+    return t
 
 
-def _collinear_triplets(points: Tensor, tol: float = 1e-9) -> Tensor:
-    """(K, 4, 2) -> (K,) bool: some 3 of the 4 points are (nearly) collinear."""
-    centred = points - points.mean(dim=1, keepdim=True)
-    scale = centred.square().sum(dim=(1, 2)).clamp_min(1e-30)
-    tri = centred[:, _TRIPLETS]  # (K, 4, 3, 2)
-    e1, e2 = tri[:, :, 1] - tri[:, :, 0], tri[:, :, 2] - tri[:, :, 0]
-    cross = e1[..., 0] * e2[..., 1] - e1[..., 1] * e2[..., 0]  # (K, 4)
-    return (cross.abs() <= tol * scale[:, None]).any(dim=1)
+# --- scoring and refitting ----------------------------------------------------------------------
+
+
+class _Problem:
+    """One pair's matches, permuted and normalised, with their scoring and refitting.
+
+    The matches are put in a random order (``order``) and each side is centred on its mean and
+    scaled to a mean distance of sqrt 2. Inliers are counted in float32, as
+    (x' - u w')^2 + (y' - v w')^2 < t^2 w'^2 (no division). Once a best model with b inliers is
+    known, the count visits the matches in stages (the first ``STAGES`` matches of the random
+    order, then all): a hypothesis whose count among the first m is below
+    m q - z sqrt(m q (1 - q) (n - m) / (n - 1)), q = b / n, stops there (a bail-out test; the
+    count of a hypothesis with b inliers among m random matches is hypergeometric, and the
+    bound its normal approximation at z = ``BAIL_OUT_Z``). A hypothesis that would have beaten
+    the best is dropped with probability below about 1e-3; the test saves most of the counting
+    once a good model is known.
+    """
+
+    def __init__(self, pts: np.ndarray, weights: _Weights, threshold_px: float) -> None:
+        """``pts``: (N, 4) float64 (x, y, u, v) pixels, in the random order; weights in it."""
+        self.centre = pts.mean(axis=0)
+        pts -= self.centre
+        sq = pts * pts
+        spread = np.sqrt(sq[:, [0, 2]] + sq[:, [1, 3]]).mean(axis=0)
+        self.s_src, self.s_dst = (_SQRT2 / max(float(v), 1e-12) for v in spread)
+        pts *= np.array([self.s_src, self.s_src, self.s_dst, self.s_dst])
+        self.pts = pts
+        self.n = n = len(pts)
+        self.weights = weights
+        self.threshold_sq = (threshold_px * self.s_dst) ** 2
+        self.src_h = np.ones((3, n))
+        self.src_h[:2] = pts[:, :2].T
+        self.uv = np.ascontiguousarray(pts[:, 2:].T)  # (2, N)
+        self.src_h32 = self.src_h.astype(np.float32)
+        self.uv32 = self.uv.astype(np.float32)
+        self.t32 = np.float32(self.threshold_sq)
+        self.stages = [m for m in STAGES if 2 * m <= n] + [n]
+
+    def samples(self, idx: np.ndarray) -> tuple[np.ndarray, ...]:
+        """(K, 4) indices -> their xs, ys, xd, yd, (K, 4) each."""
+        return tuple(self.pts[idx].transpose(2, 0, 1))
+
+    def _count(self, h32: np.ndarray, lo: int, hi: int) -> np.ndarray:
+        """(K, 3, 3) float32 -> (K,) inliers among the ordered matches lo:hi."""
+        k = len(h32)
+        mapped = (h32.reshape(3 * k, 3) @ self.src_h32[:, lo:hi]).reshape(k, 3, hi - lo)
+        w = mapped[:, 2:]
+        err = mapped[:, :2] - w * self.uv32[:, lo:hi]
+        err *= err
+        w *= w
+        w *= self.t32
+        return np.count_nonzero(err[:, 0] + err[:, 1] < w[:, 0], axis=1)
+
+    def counts(self, hom: np.ndarray, best: int) -> np.ndarray:
+        """(K, 3, 3) -> (K,) inlier counts; below ``best`` for hypotheses that bailed out."""
+        out = np.zeros(len(hom), dtype=np.int64)
+        stages = self.stages if best > 0 else (self.n,)
+        for start in range(0, len(hom), SCORE_CHUNK):
+            h32 = hom[start : start + SCORE_CHUNK].astype(np.float32)
+            counts = out[start : start + len(h32)]
+            alive, lo = None, 0
+            for hi in stages:
+                if alive is None:
+                    counts += self._count(h32, lo, hi)
+                else:
+                    counts[alive] += self._count(h32[alive], lo, hi)
+                if hi == self.n:
+                    break
+                alive = np.flatnonzero(counts >= self._floor(best, hi))
+                if len(alive) == 0:
+                    break
+                lo = hi
+        return out
+
+    def _floor(self, best: int, m: int) -> float:
+        """Fewest inliers among the first m ordered matches a hypothesis goes on with."""
+        q = best / self.n
+        mean = m * q
+        return mean - BAIL_OUT_Z * math.sqrt(mean * (1.0 - q) * (self.n - m) / (self.n - 1))
+
+    def inliers(self, hom: np.ndarray) -> np.ndarray:
+        """(3, 3) -> (N,) bool, float64 transfer error below the threshold."""
+        mapped = hom @ self.src_h
+        w = mapped[2]
+        err = mapped[:2] - w * self.uv
+        err *= err
+        return err[0] + err[1] < self.threshold_sq * (w * w)
+
+    def refit(self, inliers: np.ndarray) -> np.ndarray | None:
+        """Weighted DLT of the matches in ``inliers`` (weights: the sampling weights)."""
+        return _dlt_np(self.pts, self.weights.p * inliers)
+
+    def to_pixels(self, hom: np.ndarray) -> np.ndarray | None:
+        """Normalised-frame (3, 3) -> pixel homography with H[2, 2] = 1, or None."""
+        to_dst = _to_frame(self.centre[2:], self.s_dst, inverse=True)
+        out = to_dst @ hom @ _to_frame(self.centre[:2], self.s_src)
+        if not abs(out[2, 2]) > 1e-12 * math.sqrt(float(np.einsum("ij,ij->", out, out))):
+            return None
+        out /= out[2, 2]
+        return out if np.isfinite(out).all() else None
+
+
+# normal matrix of the DLT from the moments sum w f p p^T, f = (1, u, v, u^2 + v^2), p = (x, y, 1):
+# index into the flattened (0, moments (4 x 6)) and sign of each of its 9 x 9 entries
+_SYM = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])  # p p^T from (xx, xy, x, yy, y, 1)
+_NORMAL_INDEX = np.zeros((9, 9), dtype=np.int64)
+_NORMAL_SIGN = np.zeros((9, 9))
+for (_r, _c), (_f, _s) in {
+    (0, 0): (0, 1.0),
+    (1, 1): (0, 1.0),
+    (2, 2): (3, 1.0),
+    (0, 2): (1, -1.0),
+    (2, 0): (1, -1.0),
+    (1, 2): (2, -1.0),
+    (2, 1): (2, -1.0),
+}.items():
+    _NORMAL_INDEX[3 * _r : 3 * _r + 3, 3 * _c : 3 * _c + 3] = 1 + 6 * _f + _SYM
+    _NORMAL_SIGN[3 * _r : 3 * _r + 3, 3 * _c : 3 * _c + 3] = _s
+
+
+def _dlt_np(
+    pts: np.ndarray,
+    weights: np.ndarray,
+    rank_tol: float = 1e-6,
+    min_points: float = 4.0,
+    det_tol: float = 1e-6,
+) -> np.ndarray | None:
+    """Weighted, Hartley-normalised DLT: the numpy twin of
+    :func:`xspec.registration.estimate.weighted_dlt`, with its degeneracy tests.
+
+    The normal matrix sum_n w_n A_n^T A_n of the DLT rows A_n (two per match) is assembled from
+    the weighted moments sum w f p p^T, f in (1, u, v, u^2 + v^2), p = (x, y, 1): blocks A, A, C
+    on the diagonal, -B_u and -B_v coupling the first two row blocks to the third; one
+    (4, M) x (M, 5) product instead of a (2M, 9) design matrix.
+
+    Args:
+        pts: (M, 4) matches (x, y, u, v).
+        weights: (M,) non-negative.
+
+    Returns:
+        (3, 3) unit-norm homography (x, y) -> (u, v), or None where degenerate.
+    """
+    total = float(weights.sum())
+    if not total > 1e-300 or total**2 < (min_points - 1e-6) * float(weights @ weights):
+        return None
+    w = weights / total
+    centre = w @ pts
+    off = pts - centre
+    sq = off * off
+    ms, md = w @ np.sqrt(sq[:, [0, 2]] + sq[:, [1, 3]] + 1e-24)
+    if not (ms > 1e-12 and md > 1e-12):
+        return None
+    ks, kd = _SQRT2 / ms, _SQRT2 / md
+    off *= np.array([ks, ks, kd, kd])
+    x, y, u, v = off.T
+    f = np.stack([w, w * u, w * v, w * (u * u + v * v)])  # (4, M)
+    moments = np.empty(25)
+    moments[0] = 0.0
+    block = moments[1:].reshape(4, 6)
+    block[:, :5] = f @ np.stack([x * x, x * y, x, y * y, y], axis=1)
+    block[:, 5] = f.sum(axis=1)
+    normal = moments[_NORMAL_INDEX] * _NORMAL_SIGN
+    if not np.isfinite(normal).all():
+        return None
+    eigvals, eigvecs = np.linalg.eigh(normal)
+    if not eigvals[1] > rank_tol * max(eigvals[-1], 1e-300):
+        return None
+    h = eigvecs[:, 0].reshape(3, 3)
+    if not abs(_det3(h)) > det_tol:
+        return None
+    hom = _to_frame(centre[2:], kd, inverse=True) @ h @ _to_frame(centre[:2], ks)
+    return hom / math.sqrt(float(np.einsum("ij,ij->", hom, hom)))
+
+
+def _det3(m: np.ndarray) -> float:
+    (a, b, c), (d, e, f), (g, h, i) = m.tolist()
+    return a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)
+
+
+# --- torch-side helpers -------------------------------------------------------------------------
 
 
 def reprojection_errors(homographies: Tensor, src: Tensor, dst: Tensor) -> Tensor:
@@ -185,36 +515,24 @@ def reprojection_errors(homographies: Tensor, src: Tensor, dst: Tensor) -> Tenso
 
 
 def squared_errors(homographies: Tensor, src: Tensor, dst: Tensor) -> Tensor:
-    """(K, 3, 3), (N, 2), (N, 2) -> (K, N) squared transfer errors (inf where undefined):
-    the points shared by all hypotheses (one product), exact division, then in-place passes."""
+    """(K, 3, 3), (N, 2), (N, 2) -> (K, N) squared transfer errors (inf where undefined)."""
     mapped = transform_points(homographies.to(src.dtype), src, eps=0.0)  # (K, N, 2)
     diff = mapped.sub_(dst).square_()
     return diff[..., 0].add_(diff[..., 1]).nan_to_num_(nan=torch.inf)
 
 
-def _score(
-    hyps: Tensor,
-    ok: Tensor,
-    src: Tensor,
-    dst: Tensor,
-    threshold_sq: float,
-    preview: Tensor | None,
-) -> tuple[int, int, Tensor]:
-    """Best hypothesis of a batch: (inlier count, index, (N,) inliers).
+_OPENBLAS: list[ThreadpoolController] = []
 
-    With a ``preview`` subset of match indices, every hypothesis is first scored on those
-    matches only, and the full set decides among the best ``PREVIEW_KEEP`` of them.
-    """
-    candidates = torch.nonzero(ok)[:, 0]
-    if preview is not None and len(candidates) > PREVIEW_KEEP:
-        sub = squared_errors(hyps[candidates], src[preview], dst[preview]) < threshold_sq
-        keep = sub.sum(dim=1).topk(PREVIEW_KEEP).indices
-        candidates = candidates[keep]
-    if len(candidates) == 0:
-        return 0, 0, torch.zeros(src.shape[0], dtype=torch.bool, device=src.device)
-    inliers = squared_errors(hyps[candidates], src, dst) < threshold_sq
-    count, j = (int(v) for v in inliers.sum(dim=1).max(dim=0))
-    return count, int(candidates[j]), inliers[j]
+
+def _one_blas_thread() -> contextlib.AbstractContextManager:
+    """numpy's OpenBLAS on one thread for the call (its threads spin, and on a busy machine
+    contend, for products of a few thousand numbers); the controller is built once."""
+    if not _OPENBLAS:
+        _OPENBLAS.append(ThreadpoolController().select(internal_api="openblas"))
+    return _OPENBLAS[0].limit(limits=1)
+
+
+# --- RANSAC -------------------------------------------------------------------------------------
 
 
 def weighted_ransac(
@@ -228,73 +546,124 @@ def weighted_ransac(
     batch_hypotheses: int = 256,
     refine: bool = True,
 ) -> RansacResult:
-    """Homography by RANSAC with minimal samples drawn with probability proportional to weights.
+    """Homography by LO-RANSAC with minimal samples drawn with probability proportional to
+    weights (the algorithm: the module's docstring).
 
-    Each hypothesis is 4 distinct matches drawn without replacement in proportion to
-    ``sample_weights`` (:func:`sample_minimal_sets`) and solved exactly
-    (:func:`minimal_homographies`); the best hypothesis has the most matches with reprojection
-    error below ``threshold_px``. With more than ``4 * PREVIEW_SIZE`` matches, each batch's
-    hypotheses are first scored on a fixed random subset of ``PREVIEW_SIZE`` matches and only the
-    best ``PREVIEW_KEEP`` of them on all (a preemptive test in the spirit of Nister's preemptive
-    RANSAC; it can pass over a hypothesis that a full count would have kept, never changes what
-    the stopping rule measures). Hypotheses come in batches that start at ``FIRST_BATCH`` and
-    double up to ``batch_hypotheses``, so an easy pair stops after the first batch. With
-    ``refine`` the best is re-estimated by the (unweighted) DLT on its inliers, and the
-    refit is kept if it has at least as many inliers.
+    Each hypothesis is 4 distinct matches drawn in proportion to ``sample_weights``
+    (:func:`sample_minimal_sets`) that pass the orientation check, solved exactly; the best has
+    the most matches with reprojection error below ``threshold_px``. With ``refine`` each new
+    best is locally optimised (the weighted DLT of its inliers, re-scored, repeated while its
+    inlier set grows). The run stops once the confidence is reached for the best's inliers.
 
     Args:
         src: (N, 2) source points.
         dst: (N, 2) matched destination points.
-        sample_weights: (N,) non-negative sampling weights (e.g. s_K s_K s_M).
+        sample_weights: (N,) non-negative sampling weights (e.g. s_K s_K s_M); they also weight
+            the local optimisation's DLT.
         threshold_px: inlier threshold on the reprojection error, in pixels.
         confidence: probability of drawing at least one all-inlier sample (adaptive stopping).
-        max_iters: most hypotheses drawn.
-        generator: random source of the samples (on the device of ``sample_weights``).
-        batch_hypotheses: most hypotheses solved at once.
-        refine: refit the best hypothesis on its inliers.
+        max_iters: most hypotheses evaluated (and at most ``MAX_DRAWS_PER_ITER`` times as many
+            minimal samples drawn).
+        generator: random source (any device; one seed is drawn from it per call).
+        batch_hypotheses: most hypotheses counted at once.
+        refine: local optimisation of each new best hypothesis; without it the best minimal
+            hypothesis is returned.
 
     Returns:
-        :class:`RansacResult`. Fewer than 4 matches with positive finite weight is a failure.
+        :class:`RansacResult`, on the device and in the dtype of ``src``. Fewer than 4 matches
+        with positive finite weight is a failure.
     """
     n = src.shape[0]
-    device = src.device
-    eye = torch.eye(3, dtype=src.dtype, device=device)
-    failure = RansacResult(eye, torch.zeros(n, dtype=torch.bool, device=device), False, 0)
-    valid = sample_weights.isfinite() & (sample_weights > 0)
-    if n < SAMPLE_SIZE or int(valid.sum()) < SAMPLE_SIZE:
-        return failure
-    src, dst = src.detach(), dst.detach()
-    probs = torch.where(valid, sample_weights.detach(), 0.0).double()
-    total = probs.sum()
-    sampler = _MinimalSampler(probs, generator)
+    weights = sample_weights.detach().double().cpu().numpy()
+    probs = np.where(np.isfinite(weights) & (weights > 0), weights, 0.0)
+    hom, inliers, drawn = None, None, 0
+    if n >= SAMPLE_SIZE and np.count_nonzero(probs) >= SAMPLE_SIZE:
+        pts = torch.cat([src.detach(), dst.detach()], dim=1).double().cpu().numpy()
+        rng = _numpy_rng(generator)
+        order = rng.permutation(n)
+        probs = probs[order]
+        with _one_blas_thread():
+            weights_ = _Weights(probs / probs.sum())
+            problem = _Problem(pts[order], weights_, float(threshold_px))
+            sampler = _Sampler(probs, rng, weights_.uniform)
+            hom, inliers, drawn = _run(
+                problem, sampler, confidence, int(max_iters), max(int(batch_hypotheses), 1), refine
+            )
+        if hom is not None:
+            unpermuted = np.empty_like(inliers)
+            unpermuted[order] = inliers
+            return RansacResult(
+                torch.from_numpy(hom).to(src.device, src.dtype),
+                torch.from_numpy(unpermuted).to(src.device),
+                True,
+                drawn,
+            )
+    eye = torch.eye(3, dtype=src.dtype, device=src.device)
+    return RansacResult(eye, torch.zeros(n, dtype=torch.bool, device=src.device), False, drawn)
 
-    best_count, best_h, best_inliers = 0, eye, failure.inliers
-    threshold_sq = float(threshold_px) ** 2
-    preview = None
-    if n > 4 * PREVIEW_SIZE:
-        preview = torch.randperm(n, generator=generator, device=device)[:PREVIEW_SIZE]
-    needed, drawn, batch = float(max_iters), 0, min(FIRST_BATCH, batch_hypotheses)
-    while drawn < min(needed, max_iters):
-        k = int(min(batch, max_iters - drawn, math.ceil(needed) - drawn))
-        batch = min(2 * batch, batch_hypotheses)
-        idx = sampler(k)
-        hyps, ok = minimal_homographies(src[idx], dst[idx])
-        count, j, inliers = _score(hyps, ok, src, dst, threshold_sq, preview)
-        drawn += k
-        if count > best_count:
-            best_count, best_h, best_inliers = count, hyps[j], inliers
-            ratio = float(probs[inliers].sum() / total)
-            needed = min(ransac_iterations(ratio, confidence), float(max_iters))
 
+def _run(
+    problem: _Problem,
+    sampler: _Sampler,
+    confidence: float,
+    max_iters: int,
+    batch: int,
+    refine: bool,
+) -> tuple[np.ndarray | None, np.ndarray | None, int]:
+    """The RANSAC loop -> (pixel H or None, inliers in the problem's order, hypotheses)."""
+    best_count, best_h, best_inliers = 0, None, None
+    needed, drawn, raw = max_iters, 0, 0
+    raw_cap, round_size = MAX_DRAWS_PER_ITER * max_iters, FIRST_BATCH
+    while drawn < needed and raw < raw_cap:
+        idx = sampler(min(round_size, raw_cap - raw))
+        raw += len(idx)
+        round_size = min(2 * round_size, ROUND_MAX)
+        hyps, _, consistent = _minimal_np(*problem.samples(idx))
+        hyps = hyps[consistent]
+        start = 0
+        while start < len(hyps) and drawn < needed:
+            # parts grow with the hypotheses seen, so that a good first model prunes the rest
+            size = min(batch, max(FIRST_PART, drawn), needed - drawn)
+            part = hyps[start : start + size]
+            start += size
+            drawn += len(part)
+            counts = problem.counts(part, best_count)
+            j = int(np.argmax(counts))
+            if counts[j] <= best_count:
+                continue
+            hom, inliers = part[j], problem.inliers(part[j])
+            count = int(np.count_nonzero(inliers))
+            if refine:
+                hom, inliers, count = _local_optimisation(problem, hom, inliers, count)
+            if count > best_count:
+                best_count, best_h, best_inliers = count, hom, inliers
+                p_good = problem.weights.all_inlier_probability(inliers)
+                bound = ransac_iterations(p_good**0.25, confidence)
+                needed = int(math.ceil(min(bound, float(max_iters))))
     if best_count < SAMPLE_SIZE:
-        return failure._replace(iterations=drawn)
-    if refine:
-        refit, ok = weighted_dlt(src[None], dst[None], best_inliers[None].to(src.dtype))
-        if bool(ok):
-            inliers = squared_errors(refit, src, dst)[0] < threshold_sq
-            if int(inliers.sum()) >= best_count:
-                best_h, best_inliers = refit[0], inliers
-    return RansacResult(best_h, best_inliers, True, drawn)
+        return None, None, drawn
+    return problem.to_pixels(best_h), best_inliers, drawn
+
+
+def _local_optimisation(
+    problem: _Problem, hom: np.ndarray, inliers: np.ndarray, count: int
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """Refit by the weighted DLT of the inliers and re-score, while the inlier set grows."""
+    for _ in range(LO_ITERS):
+        if count < SAMPLE_SIZE:
+            break
+        refit = problem.refit(inliers)
+        if refit is None:
+            break
+        new = problem.inliers(refit)
+        new_count = int(np.count_nonzero(new))
+        if new_count < count:
+            break
+        grew = new_count > count
+        hom, inliers, count = refit, new, new_count
+        if not grew:
+            break
+    return hom, inliers, count
 
 
 def weighted_ransac_batch(
