@@ -58,7 +58,7 @@ SAMPLE_SIZE = 4
 FIRST_BATCH = 64  # minimal samples of the first round; rounds double up to ROUND_MAX
 ROUND_MAX = 2048  # most minimal samples drawn in one round
 FIRST_PART = 8  # hypotheses counted before the first local optimisation; parts then double
-SCORE_CHUNK = 64  # hypotheses in one matrix product (K x 3 x N float32)
+COUNT_BLOCK = 32768  # hypotheses x matches counted in one matrix product (cache-sized)
 STAGES = (128, 512)  # matches counted before each bail-out test (when there are twice as many)
 BAIL_OUT_Z = 3.1  # z of the bail-out bound: a hypothesis as good as the best is dropped < 1e-3
 LO_ITERS = 10  # most refits of one local optimisation
@@ -165,10 +165,11 @@ class _Sampler:
         self.probs = probs
         self.n = len(probs)
         self.uniform = uniform
-        self.cdf = np.cumsum(probs)
-        self.total = float(self.cdf[-1])
-        self.last = int(np.flatnonzero(probs > 0)[-1])  # guards u * total rounding up
         self.rng = rng
+        if not uniform:
+            self.cdf = np.cumsum(probs)
+            self.total = float(self.cdf[-1])
+            self.last = int(np.flatnonzero(probs > 0)[-1])  # guards u * total rounding up
 
     def _draw(self, k: int) -> np.ndarray:
         if self.uniform:
@@ -231,9 +232,33 @@ _LAMBDA_SIGN = np.array([1.0, -1.0, 1.0])
 _J, _K = [1, 2, 0], [2, 0, 1]  # (i, j, k) cyclic
 
 
-def _minimal_np(
+def _triplet_check(
     xs: np.ndarray, ys: np.ndarray, xd: np.ndarray, yd: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Triplet determinants of minimal samples and the checks made on them.
+
+    Args:
+        xs, ys, xd, yd: (K, 4) float64 source and destination coordinates, in a frame where the
+            points spread over about unit distances (normalised).
+
+    Returns:
+        (2K, 4) determinants of the triplets (0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3), source
+        rows then destination rows; (K,) bool ``ok``: no three points collinear on either side
+        (a determinant at most ``COLLINEAR_TOL``); (K,) bool ``consistent``: ok and each
+        triplet keeps, or each flips, its orientation (OpenCV's check).
+    """
+    k = len(xs)
+    ex = np.concatenate([xs, xd]) @ _EDGES
+    ey = np.concatenate([ys, yd]) @ _EDGES
+    dets = ex[:, :4] * ey[:, 4:] - ex[:, 4:] * ey[:, :4]
+    ok = (np.abs(dets) > COLLINEAR_TOL).all(axis=1).reshape(2, k).all(axis=0)
+    same = np.abs(np.sign(dets[:k] * dets[k:]).sum(axis=1)) == SAMPLE_SIZE
+    return dets, ok, ok & same
+
+
+def _minimal_np(
+    xs: np.ndarray, ys: np.ndarray, xd: np.ndarray, yd: np.ndarray, dets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Homographies through 4 correspondences each, in closed form.
 
     With p_i = (x_i, y_i, 1) and D_abc = det[p_a p_b p_c], the map of the canonical projective
@@ -242,21 +267,14 @@ def _minimal_np(
     cyclic (i, j, k), exact up to rounding.
 
     Args:
-        xs, ys, xd, yd: (K, 4) float64 source and destination coordinates, in a frame where the
-            points spread over about unit distances (normalised).
+        xs, ys, xd, yd: (K, 4) float64 coordinates (normalised frame).
+        dets: (2K, 4) their triplet determinants (:func:`_triplet_check`).
 
     Returns:
-        (K, 3, 3) float64 homographies (unit Frobenius norm, arbitrary sign; meaningless where
-        not ``ok``), (K,) bool ``ok``: no three points collinear on either side (a triplet
-        determinant at most ``COLLINEAR_TOL``), finite, and (K,) bool ``consistent``: ok and
-        each triplet keeps, or each flips, its orientation (OpenCV's check).
+        (K, 3, 3) float64 homographies (unit Frobenius norm, arbitrary sign; meaningless for
+        degenerate samples) and (K,) bool: finite and not zero.
     """
     k = len(xs)
-    ex = np.concatenate([xs, xd]) @ _EDGES
-    ey = np.concatenate([ys, yd]) @ _EDGES
-    dets = ex[:, :4] * ey[:, 4:] - ex[:, 4:] * ey[:, :4]  # (2K, 4), source rows then destination
-    ok = (np.abs(dets) > COLLINEAR_TOL).all(axis=1).reshape(2, k).all(axis=0)
-    same = np.abs(np.sign(dets[:k] * dets[k:]).sum(axis=1)) == SAMPLE_SIZE
     lam = dets[:, [3, 2, 1]] * _LAMBDA_SIGN
     lam_s = lam[:k]
     coeff = lam[k:] * lam_s[:, _J] * lam_s[:, _K]  # (K, 3)
@@ -265,13 +283,13 @@ def _minimal_np(
     cross = np.stack([yj - yk, xk - xj, xj * yk - xk * yj], axis=-1)
     cross *= coeff[..., None]
     # H[r, c] = sum_i p'_i[r] cross[i, c], p'_i = (xd_i, yd_i, 1)
-    dst_h = np.stack([xd[:, :3], yd[:, :3], np.ones((k, 3))], axis=1)  # (K, 3 [r], 3 [i])
-    hom = dst_h @ cross
+    hom = np.empty((k, 3, 3))
+    hom[:, :2] = np.stack([xd[:, :3], yd[:, :3]], axis=1) @ cross
+    hom[:, 2] = cross.sum(axis=1)
     norm = np.sqrt(np.einsum("kij,kij->k", hom, hom))
     finite = norm > 0.0  # False for nan
     hom /= np.where(finite, norm, 1.0)[:, None, None]
-    ok &= finite & np.isfinite(norm)
-    return hom, ok, ok & same
+    return hom, finite & np.isfinite(norm)
 
 
 def minimal_homographies(src: Tensor, dst: Tensor) -> tuple[Tensor, Tensor]:
@@ -291,7 +309,10 @@ def minimal_homographies(src: Tensor, dst: Tensor) -> tuple[Tensor, Tensor]:
     cs, ss = _centre_scale(s)
     cd, sd = _centre_scale(d)
     ns, nd = (s - cs[:, None]) * ss[:, None, None], (d - cd[:, None]) * sd[:, None, None]
-    hom, ok, _ = _minimal_np(ns[..., 0], ns[..., 1], nd[..., 0], nd[..., 1])
+    coords = ns[..., 0], ns[..., 1], nd[..., 0], nd[..., 1]
+    dets, ok, _ = _triplet_check(*coords)
+    hom, finite = _minimal_np(*coords, dets)
+    ok &= finite
     hom = _to_frame(cd, sd, inverse=True) @ hom @ _to_frame(cs, ss)
     with np.errstate(divide="ignore", invalid="ignore"):
         hom = hom / hom[:, 2:, 2:]
@@ -327,7 +348,8 @@ class _Problem:
 
     The matches are put in a random order (``order``) and each side is centred on its mean and
     scaled to a mean distance of sqrt 2. Inliers are counted in float32, as
-    (x' - u w')^2 + (y' - v w')^2 < t^2 w'^2 (no division). Once a best model with b inliers is
+    (x' - u w')^2 + (y' - v w')^2 < (t w')^2 (no division; the three terms in one matrix
+    product, of each hypothesis's rows with the matches lifted to (p, u p, v p)). Once a best model with b inliers is
     known, the count visits the matches in stages (the first ``STAGES`` matches of the random
     order, then all): a hypothesis whose count among the first m is below
     m q - z sqrt(m q (1 - q) (n - m) / (n - 1)), q = b / n, stops there (a bail-out test; the
@@ -349,48 +371,69 @@ class _Problem:
         self.n = n = len(pts)
         self.weights = weights
         self.threshold_sq = (threshold_px * self.s_dst) ** 2
-        self.src_h = np.ones((3, n))
-        self.src_h[:2] = pts[:, :2].T
+        self.threshold = math.sqrt(self.threshold_sq)
+        lifted = np.empty((9, n))  # p, u p, v p with p = (x, y, 1)
+        lifted[:2] = pts[:, :2].T
+        lifted[2] = 1.0
         self.uv = np.ascontiguousarray(pts[:, 2:].T)  # (2, N)
-        self.src_h32 = self.src_h.astype(np.float32)
-        self.uv32 = self.uv.astype(np.float32)
-        self.t32 = np.float32(self.threshold_sq)
+        lifted[3:6] = lifted[:3] * self.uv[0]
+        lifted[6:] = lifted[:3] * self.uv[1]
+        self.lifted = lifted
+        self.lifted32 = lifted.astype(np.float32)
+        self.src_h = lifted[:3]
         self.stages = [m for m in STAGES if 2 * m <= n] + [n]
 
     def samples(self, idx: np.ndarray) -> tuple[np.ndarray, ...]:
         """(K, 4) indices -> their xs, ys, xd, yd, (K, 4) each."""
         return tuple(self.pts[idx].transpose(2, 0, 1))
 
-    def _count(self, h32: np.ndarray, lo: int, hi: int) -> np.ndarray:
-        """(K, 3, 3) float32 -> (K,) inliers among the ordered matches lo:hi."""
-        k = len(h32)
-        mapped = (h32.reshape(3 * k, 3) @ self.src_h32[:, lo:hi]).reshape(k, 3, hi - lo)
-        w = mapped[:, 2:]
-        err = mapped[:, :2] - w * self.uv32[:, lo:hi]
-        err *= err
-        w *= w
-        w *= self.t32
-        return np.count_nonzero(err[:, 0] + err[:, 1] < w[:, 0], axis=1)
+    def _count(self, rows: np.ndarray, lo: int, hi: int) -> np.ndarray:
+        """(K, 3, 9) float32 rows of :meth:`_rows` -> (K,) inliers among the matches lo:hi."""
+        k = len(rows)
+        out = (rows.reshape(3 * k, 9) @ self.lifted32[:, lo:hi]).reshape(k, 3, hi - lo)
+        ex, ey, tw = out[:, 0], out[:, 1], out[:, 2]
+        ex *= ex
+        ey *= ey
+        ex += ey
+        tw *= tw
+        return (ex < tw).sum(axis=1, dtype=np.int64)
+
+    def _rows(self, hom: np.ndarray) -> np.ndarray:
+        """(K, 3, 3) -> (K, 3, 9) float32: against the lifted matches (p, u p, v p), p = (x, y,
+        1), they give x' - u w', y' - v w' and t w' (t the threshold), w' = h_2 . p."""
+        rows = np.zeros((len(hom), 3, 9), dtype=np.float32)
+        rows[:, 0, :3] = hom[:, 0]
+        rows[:, 0, 3:6] = rows[:, 1, 6:] = -hom[:, 2]
+        rows[:, 1, :3] = hom[:, 1]
+        rows[:, 2, :3] = self.threshold * hom[:, 2]
+        return rows
 
     def counts(self, hom: np.ndarray, best: int) -> np.ndarray:
-        """(K, 3, 3) -> (K,) inlier counts; below ``best`` for hypotheses that bailed out."""
+        """(K, 3, 3) -> (K,) inlier counts; below ``best`` for hypotheses that bailed out.
+
+        Stage by stage (a stage whose bound is not positive is merged into the next), each in
+        products of about ``COUNT_BLOCK`` hypotheses x matches.
+        """
         out = np.zeros(len(hom), dtype=np.int64)
-        stages = self.stages if best > 0 else (self.n,)
-        for start in range(0, len(hom), SCORE_CHUNK):
-            h32 = hom[start : start + SCORE_CHUNK].astype(np.float32)
-            counts = out[start : start + len(h32)]
-            alive, lo = None, 0
-            for hi in stages:
-                if alive is None:
-                    counts += self._count(h32, lo, hi)
-                else:
-                    counts[alive] += self._count(h32[alive], lo, hi)
-                if hi == self.n:
-                    break
-                alive = np.flatnonzero(counts >= self._floor(best, hi))
-                if len(alive) == 0:
-                    break
-                lo = hi
+        rows = self._rows(hom)
+        floors = [(m, self._floor(best, m)) for m in self.stages[:-1]] if best > 0 else []
+        bounds = [(m, f) for m, f in floors if f > 0.0] + [(self.n, 0.0)]
+        alive, lo = None, 0
+        for hi, floor in bounds:
+            step = max(COUNT_BLOCK // (hi - lo), 1)
+            if alive is None:
+                for s in range(0, len(rows), step):
+                    out[s : s + step] += self._count(rows[s : s + step], lo, hi)
+            else:
+                for s in range(0, len(alive), step):
+                    chosen = alive[s : s + step]
+                    out[chosen] += self._count(rows[chosen], lo, hi)
+            if hi == self.n:
+                break
+            alive = np.flatnonzero(out >= floor) if alive is None else alive[out[alive] >= floor]
+            if len(alive) == 0:
+                break
+            lo = hi
         return out
 
     def _floor(self, best: int, m: int) -> float:
@@ -408,8 +451,20 @@ class _Problem:
         return err[0] + err[1] < self.threshold_sq * (w * w)
 
     def refit(self, inliers: np.ndarray) -> np.ndarray | None:
-        """Weighted DLT of the matches in ``inliers`` (weights: the sampling weights)."""
-        return _dlt_np(self.pts, self.weights.p * inliers)
+        """Weighted DLT of the matches in ``inliers`` (weights: the sampling weights), in the
+        problem's frame (normalised on all matches, not again on the inliers); unit norm, or
+        None where degenerate (the tests of :func:`xspec.registration.estimate.weighted_dlt`).
+
+        With L_n = (p, u p, v p) the lifted match, the two DLT rows are E_1 L_n and E_2 L_n, so
+        the normal matrix is E_1 G E_1^T + E_2 G E_2^T with G = sum_n w_n L_n L_n^T.
+        """
+        w = self.weights.p * inliers
+        total = float(w.sum())
+        if not total > 1e-300 or total * total < (4.0 - 1e-6) * float(w @ w):
+            return None
+        gram = (self.lifted * (w / total)) @ self.lifted.T
+        normal = _E1 @ gram @ _E1.T + _E2 @ gram @ _E2.T
+        return _smallest_eigenvector(normal)
 
     def to_pixels(self, hom: np.ndarray) -> np.ndarray | None:
         """Normalised-frame (3, 3) -> pixel homography with H[2, 2] = 1, or None."""
@@ -421,76 +476,29 @@ class _Problem:
         return out if np.isfinite(out).all() else None
 
 
-# normal matrix of the DLT from the moments sum w f p p^T, f = (1, u, v, u^2 + v^2), p = (x, y, 1):
-# index into the flattened (0, moments (4 x 6)) and sign of each of its 9 x 9 entries
-_SYM = np.array([[0, 1, 2], [1, 3, 4], [2, 4, 5]])  # p p^T from (xx, xy, x, yy, y, 1)
-_NORMAL_INDEX = np.zeros((9, 9), dtype=np.int64)
-_NORMAL_SIGN = np.zeros((9, 9))
-for (_r, _c), (_f, _s) in {
-    (0, 0): (0, 1.0),
-    (1, 1): (0, 1.0),
-    (2, 2): (3, 1.0),
-    (0, 2): (1, -1.0),
-    (2, 0): (1, -1.0),
-    (1, 2): (2, -1.0),
-    (2, 1): (2, -1.0),
-}.items():
-    _NORMAL_INDEX[3 * _r : 3 * _r + 3, 3 * _c : 3 * _c + 3] = 1 + 6 * _f + _SYM
-    _NORMAL_SIGN[3 * _r : 3 * _r + 3, 3 * _c : 3 * _c + 3] = _s
+# the DLT rows of a match against its lifted form L = (p, u p, v p), p = (x, y, 1):
+# (0, -p, v p) = _E1 L and (p, 0, -u p) = _E2 L
+_E1 = np.zeros((9, 9))
+_E2 = np.zeros((9, 9))
+for _i in range(3):
+    _E1[3 + _i, _i], _E1[6 + _i, 6 + _i] = -1.0, 1.0
+    _E2[_i, _i], _E2[6 + _i, 3 + _i] = 1.0, -1.0
 
 
-def _dlt_np(
-    pts: np.ndarray,
-    weights: np.ndarray,
-    rank_tol: float = 1e-6,
-    min_points: float = 4.0,
-    det_tol: float = 1e-6,
+def _smallest_eigenvector(
+    normal: np.ndarray, rank_tol: float = 1e-6, det_tol: float = 1e-6
 ) -> np.ndarray | None:
-    """Weighted, Hartley-normalised DLT: the numpy twin of
-    :func:`xspec.registration.estimate.weighted_dlt`, with its degeneracy tests.
-
-    The normal matrix sum_n w_n A_n^T A_n of the DLT rows A_n (two per match) is assembled from
-    the weighted moments sum w f p p^T, f in (1, u, v, u^2 + v^2), p = (x, y, 1): blocks A, A, C
-    on the diagonal, -B_u and -B_v coupling the first two row blocks to the third; one
-    (4, M) x (M, 5) product instead of a (2M, 9) design matrix.
-
-    Args:
-        pts: (M, 4) matches (x, y, u, v).
-        weights: (M,) non-negative.
-
-    Returns:
-        (3, 3) unit-norm homography (x, y) -> (u, v), or None where degenerate.
+    """(9, 9) DLT normal matrix -> (3, 3) unit-norm solution, or None where the system is
+    degenerate (second-smallest eigenvalue below ``rank_tol`` times the largest) or the solution
+    singular (|det| at most ``det_tol``), as in :func:`xspec.registration.estimate.weighted_dlt`.
     """
-    total = float(weights.sum())
-    if not total > 1e-300 or total**2 < (min_points - 1e-6) * float(weights @ weights):
-        return None
-    w = weights / total
-    centre = w @ pts
-    off = pts - centre
-    sq = off * off
-    ms, md = w @ np.sqrt(sq[:, [0, 2]] + sq[:, [1, 3]] + 1e-24)
-    if not (ms > 1e-12 and md > 1e-12):
-        return None
-    ks, kd = _SQRT2 / ms, _SQRT2 / md
-    off *= np.array([ks, ks, kd, kd])
-    x, y, u, v = off.T
-    f = np.stack([w, w * u, w * v, w * (u * u + v * v)])  # (4, M)
-    moments = np.empty(25)
-    moments[0] = 0.0
-    block = moments[1:].reshape(4, 6)
-    block[:, :5] = f @ np.stack([x * x, x * y, x, y * y, y], axis=1)
-    block[:, 5] = f.sum(axis=1)
-    normal = moments[_NORMAL_INDEX] * _NORMAL_SIGN
     if not np.isfinite(normal).all():
         return None
     eigvals, eigvecs = np.linalg.eigh(normal)
     if not eigvals[1] > rank_tol * max(eigvals[-1], 1e-300):
         return None
     h = eigvecs[:, 0].reshape(3, 3)
-    if not abs(_det3(h)) > det_tol:
-        return None
-    hom = _to_frame(centre[2:], kd, inverse=True) @ h @ _to_frame(centre[:2], ks)
-    return hom / math.sqrt(float(np.einsum("ij,ij->", hom, hom)))
+    return h if abs(_det3(h)) > det_tol else None
 
 
 def _det3(m: np.ndarray) -> float:
@@ -618,8 +626,11 @@ def _run(
         idx = sampler(min(round_size, raw_cap - raw))
         raw += len(idx)
         round_size = min(2 * round_size, ROUND_MAX)
-        hyps, _, consistent = _minimal_np(*problem.samples(idx))
-        hyps = hyps[consistent]
+        coords = problem.samples(idx)
+        dets, _, consistent = _triplet_check(*coords)
+        coords = [c[consistent] for c in coords]
+        hyps, finite = _minimal_np(*coords, dets[np.tile(consistent, 2)])
+        hyps = hyps[finite]
         start = 0
         while start < len(hyps) and drawn < needed:
             # parts grow with the hypotheses seen, so that a good first model prunes the rest
