@@ -14,7 +14,9 @@
    goes (network forward + backward with the direct losses, then extraction, matching, DLT and the
    task losses forward + backward). Target: the differentiable registration <= 10 % of the step.
 4. Weighted RANSAC against OpenCV's ``findHomography`` RANSAC on the same matches at the same
-   threshold, confidence and iteration cap. Target: <= 2x OpenCV.
+   threshold, confidence and iteration cap: ms per call (medians of interleaved calls), their
+   ratio and both corner errors, from 30 % to 99.6 % outliers (the last with the soft matches'
+   weights, which OpenCV cannot use). Target: <= 2x OpenCV in every case.
 5. One test pair of the evaluation, a learned checkpoint at 512x640: the features of both images
    and the weighted pipeline, now and with each speed-up undone (the network as trained, NMS by
    ``max_pool2d``, soft matching in one block), and the time this predicts the evaluate stages
@@ -244,34 +246,94 @@ def finetune_step(params_path: str, repeats: int, width: float) -> None:
 
 # --- 4. RANSAC ------------------------------------------------------------------------------------
 
+RANSAC_H = np.array([[1.1, 0.1, 5.0], [-0.05, 0.95, 3.0], [1e-4, 2e-4, 1.0]])
+
+
+def ransac_problem(
+    rng: np.random.Generator, n: int, inliers: int, soft: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``n`` matches in a 640x512 image, the first ``inliers`` of them under RANSAC_H with
+    0.7 px noise, the others uniform; uniform weights, or (``soft``) the soft matches' regime:
+    one source point per 8x8 window, 1 px noise, log-normal weights (sigma 1 on the outliers,
+    0.5 on the inliers) whose median is e^5 times higher on the inliers (the inliers' share of
+    the weight about 0.28; a weighted minimal sample is all inliers about 1 time in 200)."""
+    if soft:
+        gy, gx = np.mgrid[0:512:8, 0:640:8]
+        src = np.stack([gx.ravel(), gy.ravel()], 1) + rng.uniform(0, 8, (gx.size, 2))
+        src = src[rng.permutation(len(src))[:n]]
+    else:
+        src = rng.uniform(0, [640, 512], size=(n, 2))
+    dst = rng.uniform(0, [640, 512], size=(n, 2))
+    noise = 1.0 if soft else 0.7
+    dst[:inliers] = cv2.perspectiveTransform(src[None, :inliers], RANSAC_H)[0]
+    dst[:inliers] += rng.normal(0, noise, (inliers, 2))
+    is_inlier = np.arange(n) < inliers
+    spread = np.where(is_inlier, 0.5, 1.0)
+    weights = np.exp(rng.normal(0, 1, n) * spread + 5.0 * is_inlier) if soft else np.ones(n)
+    return src.astype(np.float32), dst.astype(np.float32), weights.astype(np.float32)
+
+
+def _corner_error(homography: np.ndarray | None) -> float:
+    """ACE of an estimate against RANSAC_H at 640x512 (inf for none)."""
+    if homography is None:
+        return float("inf")
+    corners = np.array([[[0.0, 0.0], [639.0, 0.0], [639.0, 511.0], [0.0, 511.0]]])
+    back = cv2.perspectiveTransform(
+        cv2.perspectiveTransform(corners, RANSAC_H), np.linalg.inv(homography)
+    )
+    return float(np.linalg.norm(back - corners, axis=-1).mean())
+
 
 def ransac(repeats: int) -> None:
     from xspec.registration.ransac import weighted_ransac
 
-    print("\n4. weighted RANSAC vs OpenCV findHomography RANSAC (3 px, confidence 0.999, 2000)")
-    row("matches, inlier share", "ours ms", "OpenCV ms", "target: <= 2x OpenCV")
+    repeats = max(repeats, 21)
+    print(
+        "\n4. weighted RANSAC vs OpenCV findHomography RANSAC (confidence 0.999, 2000 "
+        f"iterations), ms per call, median of {repeats} interleaved calls"
+    )
+    row("matches, inlier share, threshold", "ours ms", "OpenCV ms", "ratio (target <= 2x); ACE px")
     rng = np.random.default_rng(0)
-    h = np.array([[1.1, 0.1, 5.0], [-0.05, 0.95, 3.0], [1e-4, 2e-4, 1.0]])
-    for n, share in ((300, 0.3), (1200, 0.5), (1200, 0.2), (5120, 0.3), (5120, 0.1)):
-        src = rng.uniform(0, [640, 512], size=(n, 2))
-        dst = cv2.perspectiveTransform(src[None], h)[0] + rng.normal(0, 0.7, (n, 2))
-        out = rng.random(n) > share
-        dst[out] = rng.uniform(0, [640, 512], size=(int(out.sum()), 2))
-        s32, d32 = src.astype(np.float32), dst.astype(np.float32)
-        cv_ms = median_ms(
-            lambda s=s32, d=d32: cv2.findHomography(
-                s, d, cv2.RANSAC, 3.0, maxIters=2000, confidence=0.999
-            ),
-            repeats,
+    cases = [
+        (1000, 700, 3.0, False),  # 30 % outliers: the fixed cost
+        (500, 100, 3.0, False),  # 80 % outliers
+        (1000, 200, 3.0, False),
+        (5120, 20, 6.0, True),  # 99.6 %: the weighted pipeline's soft matches, its threshold
+        (300, 90, 3.0, False),
+        (1200, 600, 3.0, False),
+        (1200, 240, 3.0, False),
+        (5120, 1536, 3.0, False),
+        (5120, 512, 3.0, False),
+    ]
+    for n, inliers, threshold, soft in cases:
+        s32, d32, w32 = ransac_problem(rng, n, inliers, soft)
+        ts, td, tw = torch.from_numpy(s32), torch.from_numpy(d32), torch.from_numpy(w32)
+
+        def ours(s=ts, d=td, w=tw, t=threshold) -> object:
+            return weighted_ransac(s, d, w, t, 0.999, 2000, torch.Generator().manual_seed(0))
+
+        def opencv(s=s32, d=d32, t=threshold) -> object:
+            return cv2.findHomography(s, d, cv2.RANSAC, t, maxIters=2000, confidence=0.999)
+
+        for _ in range(3):
+            ours(), opencv()
+        times = np.empty((repeats, 2))
+        for i in range(repeats):
+            for j, step in enumerate((ours, opencv)):
+                start = time.perf_counter()
+                step()
+                times[i, j] = time.perf_counter() - start
+        ours_ms, cv_ms = 1000 * np.median(times, axis=0)
+        result = ours()
+        ace = _corner_error(result.homography.double().numpy() if result.ok else None)
+        ace_cv = _corner_error(opencv()[0])
+        label = f"{n}, {inliers / n:.1%}, {threshold:g} px" + (", soft weights" if soft else "")
+        row(
+            label,
+            f"{ours_ms:.2f}",
+            f"{cv_ms:.2f}",
+            f"{ours_ms / cv_ms:.2f}x; {ace:.2f} / {ace_cv:.2f}",
         )
-        ts, td, w = torch.from_numpy(s32), torch.from_numpy(d32), torch.ones(n)
-        ours_ms = median_ms(
-            lambda s=ts, d=td, w=w: weighted_ransac(
-                s, d, w, 3.0, 0.999, 2000, torch.Generator().manual_seed(0)
-            ),
-            repeats,
-        )
-        row(f"{n}, {share:.0%}", f"{ours_ms:.1f}", f"{cv_ms:.1f}", f"{ours_ms / cv_ms:.2f}x")
 
 
 # --- 5. one evaluation pair ----------------------------------------------------------------------

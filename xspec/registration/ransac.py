@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Iterator
 from typing import NamedTuple
 
 import numpy as np
@@ -55,9 +56,9 @@ from torch import Tensor
 from xspec.geometry import transform_points
 
 SAMPLE_SIZE = 4
-FIRST_BATCH = 64  # minimal samples of the first round; rounds double up to ROUND_MAX
+FIRST_BATCH = 128  # minimal samples of the first round; rounds double up to ROUND_MAX
 ROUND_MAX = 2048  # most minimal samples drawn in one round
-FIRST_PART = 8  # hypotheses counted before the first local optimisation; parts then double
+FIRST_PART = 16  # hypotheses counted before the first local optimisation; parts then double
 COUNT_BLOCK = 32768  # hypotheses x matches counted in one matrix product (cache-sized)
 STAGES = (128, 512)  # matches counted before each bail-out test (when there are twice as many)
 BAIL_OUT_Z = 3.1  # z of the bail-out bound: a hypothesis as good as the best is dropped < 1e-3
@@ -349,9 +350,9 @@ class _Problem:
     The matches are put in a random order (``order``) and each side is centred on its mean and
     scaled to a mean distance of sqrt 2. Inliers are counted in float32, as
     (x' - u w')^2 + (y' - v w')^2 < (t w')^2 (no division; the three terms in one matrix
-    product, of each hypothesis's rows with the matches lifted to (p, u p, v p)). Once a best model with b inliers is
-    known, the count visits the matches in stages (the first ``STAGES`` matches of the random
-    order, then all): a hypothesis whose count among the first m is below
+    product, of each hypothesis's rows with the matches lifted to (p, u p, v p)). Once a best
+    model with b inliers is known, the count visits the matches in stages (the first ``STAGES``
+    matches of the random order, then all): a hypothesis whose count among the first m is below
     m q - z sqrt(m q (1 - q) (n - m) / (n - 1)), q = b / n, stops there (a bail-out test; the
     count of a hypothesis with b inliers among m random matches is hypergeometric, and the
     bound its normal approximation at z = ``BAIL_OUT_Z``). A hypothesis that would have beaten
@@ -529,15 +530,24 @@ def squared_errors(homographies: Tensor, src: Tensor, dst: Tensor) -> Tensor:
     return diff[..., 0].add_(diff[..., 1]).nan_to_num_(nan=torch.inf)
 
 
-_OPENBLAS: list[ThreadpoolController] = []
+_OPENBLAS: list = []  # numpy's OpenBLAS controllers, found once
 
 
-def _one_blas_thread() -> contextlib.AbstractContextManager:
+@contextlib.contextmanager
+def _one_blas_thread() -> Iterator[None]:
     """numpy's OpenBLAS on one thread for the call (its threads spin, and on a busy machine
-    contend, for products of a few thousand numbers); the controller is built once."""
+    contend, for products of a few thousand numbers); its former thread count restored after."""
     if not _OPENBLAS:
-        _OPENBLAS.append(ThreadpoolController().select(internal_api="openblas"))
-    return _OPENBLAS[0].limit(limits=1)
+        _OPENBLAS.append(ThreadpoolController().select(internal_api="openblas").lib_controllers)
+    libs = _OPENBLAS[0]
+    before = [lib.get_num_threads() for lib in libs]
+    for lib in libs:
+        lib.set_num_threads(1)
+    try:
+        yield
+    finally:
+        for lib, threads in zip(libs, before, strict=True):
+            lib.set_num_threads(threads)
 
 
 # --- RANSAC -------------------------------------------------------------------------------------
@@ -619,7 +629,7 @@ def _run(
     refine: bool,
 ) -> tuple[np.ndarray | None, np.ndarray | None, int]:
     """The RANSAC loop -> (pixel H or None, inliers in the problem's order, hypotheses)."""
-    best_count, best_h, best_inliers = 0, None, None
+    best_count, best_h, best_inliers, best_fit = 0, None, None, None
     needed, drawn, raw = max_iters, 0, 0
     raw_cap, round_size = MAX_DRAWS_PER_ITER * max_iters, FIRST_BATCH
     while drawn < needed and raw < raw_cap:
@@ -642,24 +652,37 @@ def _run(
             j = int(np.argmax(counts))
             if counts[j] <= best_count:
                 continue
-            hom, inliers = part[j], problem.inliers(part[j])
+            hom, inliers, fitted_on = part[j], problem.inliers(part[j]), None
             count = int(np.count_nonzero(inliers))
             if refine:
-                hom, inliers, count = _local_optimisation(problem, hom, inliers, count)
+                hom, inliers, count, fitted_on = _local_optimisation(problem, hom, inliers, count)
             if count > best_count:
-                best_count, best_h, best_inliers = count, hom, inliers
+                best_count, best_h, best_inliers, best_fit = count, hom, inliers, fitted_on
                 p_good = problem.weights.all_inlier_probability(inliers)
                 bound = ransac_iterations(p_good**0.25, confidence)
                 needed = int(math.ceil(min(bound, float(max_iters))))
     if best_count < SAMPLE_SIZE:
         return None, None, drawn
+    if refine and (best_fit is None or not np.array_equal(best_fit, best_inliers)):
+        # the model returned is the weighted DLT of its consensus set, even where that loses
+        # an inlier or two to the exact fit of a minimal sample (its inliers then follow it)
+        polished = problem.refit(best_inliers)
+        if polished is not None:
+            inliers = problem.inliers(polished)
+            if np.count_nonzero(inliers) >= SAMPLE_SIZE:
+                best_h, best_inliers = polished, inliers
     return problem.to_pixels(best_h), best_inliers, drawn
 
 
 def _local_optimisation(
     problem: _Problem, hom: np.ndarray, inliers: np.ndarray, count: int
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """Refit by the weighted DLT of the inliers and re-score, while the inlier set grows."""
+) -> tuple[np.ndarray, np.ndarray, int, np.ndarray | None]:
+    """Refit by the weighted DLT of the inliers and re-score, while the inlier set grows.
+
+    Returns the model, its inliers and their count, and the set the model was fitted to (None
+    for the minimal hypothesis itself).
+    """
+    fitted_on = None
     for _ in range(LO_ITERS):
         if count < SAMPLE_SIZE:
             break
@@ -671,10 +694,10 @@ def _local_optimisation(
         if new_count < count:
             break
         grew = new_count > count
-        hom, inliers, count = refit, new, new_count
+        hom, inliers, count, fitted_on = refit, new, new_count, inliers
         if not grew:
             break
-    return hom, inliers, count
+    return hom, inliers, count, fitted_on
 
 
 def weighted_ransac_batch(
