@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import itertools
 import math
 
 import cv2
@@ -27,6 +28,8 @@ from xspec.registration import (
 )
 from xspec.registration.pipelines import extract_and_match
 from xspec.registration.ransac import (
+    _triplet_check,
+    all_inlier_probability,
     minimal_homographies,
     reprojection_errors,
     weighted_ransac_batch,
@@ -336,6 +339,53 @@ def _ransac_problem(
     return h, src, dst, is_inlier
 
 
+# A miss of the RANSAC trials: a mean corner error above the study's strictest success
+# threshold (2 px at 640 x 512). The failures of the issue were above 100 px; OpenCV's worst
+# over the same 60 trials was 1.7 px, ours 1.2 px.
+MISS_PX = 2.0
+_TRIAL_H = torch.tensor([[1.1, 0.1, 5.0], [-0.05, 0.95, 3.0], [1e-4, 2e-4, 1.0]], dtype=DOUBLE)
+
+
+def _outlier_trial(n: int, inliers: int, seed: int) -> tuple[torch.Tensor, ...]:
+    """``n`` matches in a 640 x 512 image, the first ``inliers`` of them under _TRIAL_H with
+    0.7 px noise, the others uniform (the benchmark's problem)."""
+    rng = np.random.default_rng(seed)
+    src = rng.uniform(0, [640, 512], (n, 2))
+    dst = rng.uniform(0, [640, 512], (n, 2))
+    exact = transform_points(_TRIAL_H[None], torch.from_numpy(src[None, :inliers]))[0].numpy()
+    dst[:inliers] = exact + rng.normal(0, 0.7, (inliers, 2))
+    is_inlier = torch.arange(n) < inliers
+    return torch.from_numpy(src), torch.from_numpy(dst), is_inlier
+
+
+def _soft_match_trial(seed: int, inliers: int = 20) -> tuple[torch.Tensor, ...]:
+    """The weighted pipeline's regime at 640 x 512: one source point per 8 x 8 window (5,120),
+    ``inliers`` of them matched under _TRIAL_H with 1 px noise, the others anywhere; log-normal
+    weights, sigma 1 on the outliers and 0.5 on the inliers, the inliers' median e^5 times
+    higher (the inliers then carry about 0.28 of the weight: a weighted minimal sample is all
+    inliers about 1 time in 200, where a uniform one would be 1 time in 10^10)."""
+    rng = np.random.default_rng(seed)
+    gy, gx = np.mgrid[0:512:8, 0:640:8]
+    src = np.stack([gx.ravel(), gy.ravel()], 1) + rng.uniform(0, 8, (gx.size, 2))
+    n = len(src)
+    dst = rng.uniform(0, [640, 512], (n, 2))
+    is_inlier = np.zeros(n, dtype=bool)
+    is_inlier[rng.choice(n, inliers, replace=False)] = True
+    exact = transform_points(_TRIAL_H[None], torch.from_numpy(src[None, is_inlier]))[0].numpy()
+    dst[is_inlier] = exact + rng.normal(0, 1.0, (inliers, 2))
+    weights = np.exp(rng.normal(0, 1, n) * np.where(is_inlier, 0.5, 1.0) + 5.0 * is_inlier)
+    return (
+        torch.from_numpy(src),
+        torch.from_numpy(dst),
+        torch.from_numpy(weights),
+        torch.from_numpy(is_inlier),
+    )
+
+
+def _trial_ace(homography: torch.Tensor) -> float:
+    return mean_corner_error(homography[None].double(), _TRIAL_H[None], (512, 640)).item()
+
+
 class TestMinimalHomographies:
     def test_exact_through_four_points(self) -> None:
         h = _homography()
@@ -431,6 +481,128 @@ class TestWeightedRansac:
         assert result.ok
         assert (result.inliers == is_inlier).float().mean() > 0.97
         assert mean_corner_error(result.homography[None], h[None], (240, 320)).item() < 1.0
+
+    @pytest.mark.parametrize("n", [500, 1000])
+    def test_no_misses_at_80_percent_outliers(self, n: int) -> None:
+        # The issue's case: 60 seeded trials, 80 % outliers, OpenCV's settings.
+        aces = []
+        for trial in range(60):
+            src, dst, _ = _outlier_trial(n, n // 5, seed=1000 + trial)
+            gen = torch.Generator().manual_seed(trial)
+            result = weighted_ransac(src, dst, torch.ones(n), 3.0, 0.999, 2000, gen)
+            aces.append(_trial_ace(result.homography) if result.ok else math.inf)
+        assert max(aces) < MISS_PX, sorted(aces)[-3:]
+
+    def test_soft_match_regime(self) -> None:
+        # 99.6 % outliers: 20 inliers among 5,120 soft matches, weights favouring the inliers.
+        for trial in range(12):
+            src, dst, weights, is_inlier = _soft_match_trial(seed=trial)
+            gen = torch.Generator().manual_seed(trial)
+            result = weighted_ransac(src, dst, weights, 6.0, 0.999, 2000, gen)
+            assert result.ok and _trial_ace(result.homography) < 5.0
+            # outliers land within 6 px of any model about 1.8 times in 5,100 by chance
+            found, chance = result.inliers & is_inlier, result.inliers & ~is_inlier
+            assert int(found.sum()) >= 18 and int(chance.sum()) <= 6
+
+    def test_all_inlier_probability(self) -> None:
+        uniform = np.ones(1000)
+        inliers = np.arange(1000) < 200
+        expected = math.comb(200, 4) / math.comb(1000, 4)
+        assert all_inlier_probability(uniform, inliers) == pytest.approx(expected, rel=1e-12)
+        # weighted: the 4-subsets in proportion to their weight products, by enumeration
+        probs = np.array([3.0, 0.5, 2.0, 1.0, 0.1, 4.0, 0.7, 1.5])
+        inliers = np.array([True, False, True, True, False, True, True, False])
+        subsets = list(itertools.combinations(range(8), 4))
+        mass = np.array([np.prod(probs[list(c)]) for c in subsets])
+        good = np.array([inliers[list(c)].all() for c in subsets])
+        exact = mass[good].sum() / mass.sum()
+        assert all_inlier_probability(probs, inliers) == pytest.approx(exact, rel=1e-9)
+        # ... which is what the sampler draws
+        idx = sample_minimal_sets(torch.from_numpy(probs), 40000, torch.Generator().manual_seed(0))
+        share = torch.from_numpy(inliers)[idx].all(dim=1).double().mean().item()
+        assert share == pytest.approx(exact, abs=0.01)
+        # the weighted share of inliers to the 4th would overrate it
+        assert (probs[inliers].sum() / probs.sum()) ** 4 > 1.2 * exact
+
+    def test_adaptive_count_stops_early(self) -> None:
+        src, dst, _ = _outlier_trial(1000, 700, seed=0)
+        weights = torch.ones(1000)
+        result = weighted_ransac(src, dst, weights, 3.0, 0.999, 2000, torch.Generator())
+        p_good = all_inlier_probability(weights.double().numpy(), result.inliers.numpy())
+        needed = ransac_iterations(p_good**0.25, 0.999)  # 26 for 700 inliers of 1000
+        assert result.ok and int(result.inliers.sum()) >= 695
+        assert math.floor(needed) <= result.iterations <= needed + 16  # one part of 16 at most
+        # a stricter confidence needs more, and nothing to find runs to the cap
+        strict = weighted_ransac(src, dst, weights, 3.0, 1 - 1e-9, 2000, torch.Generator())
+        assert strict.iterations > 2 * result.iterations
+        noise = torch.rand(300, 2, generator=torch.Generator().manual_seed(1), dtype=DOUBLE)
+        hopeless = weighted_ransac(noise * 500, src[:300].flip(0), torch.ones(300), 3.0, 0.999, 300)
+        assert hopeless.iterations == 300
+
+    def test_local_optimisation_reaches_all_inlier_dlt(self) -> None:
+        for seed in range(8):
+            src, dst, is_inlier = _outlier_trial(1000, 200, seed=seed)
+            result, plain = (
+                weighted_ransac(
+                    src,
+                    dst,
+                    torch.ones(1000),
+                    generator=torch.Generator().manual_seed(seed),
+                    refine=refine,
+                )
+                for refine in (True, False)
+            )
+            reference, ok = weighted_dlt(src[None], dst[None], is_inlier[None].double())
+            assert ok[0] and int((result.inliers & is_inlier).sum()) >= 199
+            assert int((result.inliers & ~is_inlier).sum()) <= 2  # outliers within 3 px
+            # the same fit where the sets agree (up to the DLT's frame), close where one
+            # outlier within 3 px joined
+            between = mean_corner_error(result.homography[None], reference, (512, 640)).item()
+            assert between < (0.01 if torch.equal(result.inliers, is_inlier) else 0.1)
+            best = _trial_ace(reference[0])  # 0.13 to 0.5 px
+            assert _trial_ace(result.homography) < best + 0.05
+            assert _trial_ace(plain.homography) > 2.0 * best  # the minimal fit alone: ~1-3 px
+
+    def test_deterministic_for_a_seed_and_batch_position(self) -> None:
+        src, dst, weights, _ = _soft_match_trial(seed=3)
+        runs = [
+            weighted_ransac(src, dst, weights, 6.0, generator=torch.Generator().manual_seed(7))
+            for _ in range(2)
+        ]
+        assert torch.equal(runs[0].homography, runs[1].homography)
+        assert torch.equal(runs[0].inliers, runs[1].inliers)
+        assert runs[0].iterations == runs[1].iterations
+        other = weighted_ransac(src, dst, weights, 6.0, generator=torch.Generator().manual_seed(8))
+        assert other.ok and not torch.equal(other.homography, runs[0].homography)
+        # each pair of a batch has its own generator seeded alike: position does not matter
+        s2, d2, w2, _ = _soft_match_trial(seed=4)
+        one = weighted_ransac_batch(src[None], dst[None], weights[None], 6.0, seed=7)
+        two = weighted_ransac_batch(
+            torch.stack([s2, src]), torch.stack([d2, dst]), torch.stack([w2, weights]), 6.0, seed=7
+        )
+        assert torch.equal(one[0][0], two[0][1]) and torch.equal(one[1][0], two[1][1])
+
+    def test_orientation_check(self) -> None:
+        square = np.array([[[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]]])
+        mirrored = square * np.array([-1.0, 1.0])
+        twisted = square[
+            :, [0, 1, 3, 2]
+        ]  # a bow tie: a homography would send part through infinity
+        for dst, ok, consistent in (
+            (square * 2, True, True),
+            (mirrored, True, True),
+            (twisted, True, False),
+        ):
+            coords = square[..., 0], square[..., 1], dst[..., 0], dst[..., 1]
+            _, got_ok, got_consistent = _triplet_check(*coords)
+            assert (bool(got_ok[0]), bool(got_consistent[0])) == (ok, consistent)
+
+    def test_result_is_the_weighted_dlt_of_its_inliers(self) -> None:
+        src, dst, weights, _ = _soft_match_trial(seed=5)
+        result = weighted_ransac(src, dst, weights, 6.0, generator=torch.Generator())
+        refit, ok = weighted_dlt(src[None], dst[None], (weights * result.inliers)[None])
+        # the same fit up to the DLT's normalisation (all matches here, the inliers there)
+        assert ok[0] and mean_corner_error(result.homography[None], refit, (512, 640)).item() < 0.1
 
     def test_too_few_weighted_matches_fail(self) -> None:
         _, src, dst, _ = _ransac_problem(n=10)
