@@ -22,8 +22,11 @@ One call (:func:`weighted_ransac`):
    model is known (:class:`_Problem`).
 5. Local optimisation (``refine``): whenever a part holds a hypothesis with more inliers than the
    best so far, it is refitted by the weighted DLT of its inliers (weights: the sampling
-   weights) and re-scored, again while the inlier set grows (at most ``LO_ITERS`` refits); the
-   result competes as the new best.
+   weights; in the frame of step 1, not normalised again on the inliers) and re-scored, again
+   while the inlier set grows (at most ``LO_ITERS`` refits; a refit with fewer inliers is not
+   taken); the result competes as the new best. The model returned is the weighted DLT of the
+   best's consensus set (one more refit where the last one was fitted to another set), with the
+   inliers of that model.
 6. Adaptive count: after each new best the run stops once k hypotheses make
    1 - (1 - w^4)^k >= confidence, capped at ``max_iters``. With weighted sampling, w^4 is the
    probability that one weighted minimal sample is all inliers, e_4(p_I) / e_4(p) (e_4 the 4th
@@ -571,7 +574,8 @@ def weighted_ransac(
     (:func:`sample_minimal_sets`) that pass the orientation check, solved exactly; the best has
     the most matches with reprojection error below ``threshold_px``. With ``refine`` each new
     best is locally optimised (the weighted DLT of its inliers, re-scored, repeated while its
-    inlier set grows). The run stops once the confidence is reached for the best's inliers.
+    inlier set grows) and the model returned is the weighted DLT of its consensus set. The run
+    stops once the confidence is reached for the best's inliers (or at ``max_iters``).
 
     Args:
         src: (N, 2) source points.
@@ -583,7 +587,8 @@ def weighted_ransac(
         max_iters: most hypotheses evaluated (and at most ``MAX_DRAWS_PER_ITER`` times as many
             minimal samples drawn).
         generator: random source (any device; one seed is drawn from it per call).
-        batch_hypotheses: most hypotheses counted at once.
+        batch_hypotheses: most hypotheses counted between two comparisons with the best (the
+            first part has ``FIRST_PART``, the next ones as many as were counted before).
         refine: local optimisation of each new best hypothesis; without it the best minimal
             hypothesis is returned.
 
