@@ -604,6 +604,14 @@ class TestWeightedRansac:
         # the same fit up to the DLT's normalisation (all matches here, the inliers there)
         assert ok[0] and mean_corner_error(result.homography[None], refit, (512, 640)).item() < 0.1
 
+    def test_non_finite_points_are_never_inliers(self) -> None:
+        h, src, dst, is_inlier = _ransac_problem()
+        src, dst = src.clone(), dst.clone()
+        src[3, 0], dst[5, 1] = math.nan, math.inf  # two inliers lose a coordinate
+        result = weighted_ransac(src, dst, torch.ones(100), 3.0, generator=torch.Generator())
+        assert result.ok and not result.inliers[[3, 5]].any()
+        assert mean_corner_error(result.homography[None], h[None], (240, 320)).item() < 1.0
+
     def test_too_few_weighted_matches_fail(self) -> None:
         _, src, dst, _ = _ransac_problem(n=10)
         weights = torch.zeros(10)

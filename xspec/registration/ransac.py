@@ -594,16 +594,19 @@ def weighted_ransac(
 
     Returns:
         :class:`RansacResult`, on the device and in the dtype of ``src``. Fewer than 4 matches
-        with positive finite weight is a failure.
+        with positive finite weight and finite points is a failure; a match with a non-finite
+        point is never an inlier.
     """
     n = src.shape[0]
     weights = sample_weights.detach().double().cpu().numpy()
-    probs = np.where(np.isfinite(weights) & (weights > 0), weights, 0.0)
+    pts = torch.cat([src.detach(), dst.detach()], dim=1).double().cpu().numpy()
+    finite = np.isfinite(pts).all(axis=1)  # matches with a non-finite point are never inliers
+    probs = np.where(finite & np.isfinite(weights) & (weights > 0), weights, 0.0)
     hom, inliers, drawn = None, None, 0
     if n >= SAMPLE_SIZE and np.count_nonzero(probs) >= SAMPLE_SIZE:
-        pts = torch.cat([src.detach(), dst.detach()], dim=1).double().cpu().numpy()
         rng = _numpy_rng(generator)
-        order = rng.permutation(n)
+        kept = np.flatnonzero(finite)
+        order = kept[rng.permutation(len(kept))]
         probs = probs[order]
         with _one_blas_thread():
             weights_ = _Weights(probs / probs.sum())
@@ -613,7 +616,7 @@ def weighted_ransac(
                 problem, sampler, confidence, int(max_iters), max(int(batch_hypotheses), 1), refine
             )
         if hom is not None:
-            unpermuted = np.empty_like(inliers)
+            unpermuted = np.zeros(n, dtype=bool)
             unpermuted[order] = inliers
             return RansacResult(
                 torch.from_numpy(hom).to(src.device, src.dtype),
