@@ -2,7 +2,8 @@
 
 Soft-argmax keypoints and soft matching as in training, then RANSAC whose minimal samples are
 drawn in proportion to s_K s_K s_M, and the weighted DLT of its inliers
-(:class:`xspec.registration.pipelines.WeightedPipeline`, batched in torch), behind the
+(:class:`xspec.registration.pipelines.WeightedPipeline`; its RANSAC is the LO-RANSAC of
+:mod:`xspec.registration.ransac`), behind the
 registration-pipeline interface.
 """
 
