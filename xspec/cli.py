@@ -85,6 +85,38 @@ def _query(args: argparse.Namespace) -> int:
     return 0
 
 
+def _experiments_collect(args: argparse.Namespace) -> int:
+    from xspec.experiments import collect
+
+    summary = collect(args.repo, args.out, all_commits=args.all_commits)
+    loaded = sum(ok for _, ok, _ in summary)
+    print(f"{args.out}: {loaded} of {len(summary)} experiments loaded (workspace included)")
+    for name, ok, reason in summary:
+        if not ok:
+            print(f"  {name}: no rows: {reason}")
+    return 0
+
+
+def _experiments_success(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from xspec.errors import UserError
+    from xspec.evaluation.results import open_database, query
+    from xspec.experiments import with_intervals
+    from xspec.report.formats import render
+
+    if not Path(args.file).is_file():
+        raise UserError(f"{args.file}: SQL file not found")
+    con = open_database(args.db)
+    try:
+        result = query(con, Path(args.file).read_text())
+    finally:
+        con.close()
+    columns, rows = with_intervals(result.columns, result.rows)
+    sys.stdout.write(render(columns, rows, args.format))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="xspec", description="Cross-spectral point features: the study's command line."
@@ -146,6 +178,32 @@ def build_parser() -> argparse.ArgumentParser:
     query.add_argument("--db", default="reports/results.duckdb", help="the DuckDB file")
     query.add_argument("--format", choices=("table", "csv", "json"), default="table")
     query.set_defaults(func=_query)
+
+    experiments = sub.add_parser(
+        "experiments", help="every DVC experiment's per-pair results in one DuckDB file"
+    )
+    exp_sub = experiments.add_subparsers(dest="experiments_command", required=True)
+    exp_collect = exp_sub.add_parser(
+        "collect",
+        help="read every experiment of `dvc exp show` (and the workspace) from its commit "
+        "into one database: the results tables with experiment and rev columns, experiments "
+        "(one row each, every params key a column), params, and the views per experiment",
+    )
+    exp_collect.add_argument("--out", default="reports/experiments.duckdb", help="DuckDB file")
+    exp_collect.add_argument("--repo", default=".", help="the project (default: here)")
+    exp_collect.add_argument(
+        "--all-commits", action="store_true", help="experiments of every commit, not only HEAD's"
+    )
+    exp_collect.set_defaults(func=_experiments_collect)
+    exp_success = exp_sub.add_parser(
+        "success",
+        help="run a query with successes and pairs columns (default reports/sql/"
+        "sweep_success.sql) and add each row's 95 %% Clopper-Pearson interval (low, high)",
+    )
+    exp_success.add_argument("--db", default="reports/experiments.duckdb", help="DuckDB file")
+    exp_success.add_argument("--file", "-f", default="reports/sql/sweep_success.sql")
+    exp_success.add_argument("--format", choices=("table", "csv", "json"), default="table")
+    exp_success.set_defaults(func=_experiments_success)
     return parser
 
 

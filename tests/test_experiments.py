@@ -1,0 +1,237 @@
+"""xspec experiments collect: every experiment's committed results in one DuckDB file."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import shutil
+import subprocess
+from pathlib import Path
+
+import duckdb
+import pytest
+import yaml
+
+from xspec.cli import main
+from xspec.evaluation.results import open_database, query
+from xspec.experiments import DB, collect, flatten, parse_exp_show, with_intervals
+
+from .conftest import ROOT
+from .test_results import make_study
+
+OLD_DB = ROOT / "reports/results.duckdb"  # the committed default run (an older schema)
+TRANSFER = "finetune.variants.transfer.loss.transfer"
+
+
+def _git(root: Path, *args: str) -> str:
+    out = subprocess.run(
+        ["git", "-c", "user.name=t", "-c", "user.email=t@localhost", *args],
+        cwd=root, capture_output=True, text=True, check=True,
+    )  # fmt: skip
+    return out.stdout.strip()
+
+
+def _params(transfer: float) -> dict:
+    return {
+        "evaluate": {"thresholds": {"success_px": [2.0, 5.0, 10.0, 25.0]}},
+        "finetune": {"variants": {"transfer": {"init": "multipoint_w", "loss": {
+            "transfer": transfer, "descriptor": 1.0, "detector": 1.0}}}},
+    }  # fmt: skip
+
+
+def _commit(root: Path, transfer: float, db: Path | None, lock_md5: str | None = None) -> str:
+    """Commit params.yaml, reports/results.duckdb (a copy of ``db``) and a dvc.lock recording
+    its md5 (or ``lock_md5``); returns the commit."""
+    (root / "params.yaml").write_text(yaml.safe_dump(_params(transfer)))
+    target = root / DB
+    if db is None:
+        target.unlink(missing_ok=True)
+    else:
+        shutil.copy2(db, target)
+    md5 = lock_md5 or (hashlib.md5(target.read_bytes()).hexdigest() if db else None)
+    outs = [{"path": DB, "md5": md5}] if md5 else []
+    (root / "dvc.lock").write_text(yaml.safe_dump({"stages": {"report": {"outs": outs}}}))
+    _git(root, "add", "-A")
+    _git(root, "commit", "-qm", f"transfer {transfer}")
+    return _git(root, "rev-parse", "HEAD")
+
+
+@pytest.fixture(scope="module")
+def source_db(tmp_path_factory) -> Path:
+    """A results database as build_database writes it (sift, transfer, superpoint not run)."""
+    return make_study(tmp_path_factory.mktemp("study")).db
+
+
+def _variant_db(tmp: Path, source: Path, name: str, scale: float) -> Path:
+    """The database with transfer's ACEs scaled (another experiment's rows)."""
+    path = tmp / f"{name}.duckdb"
+    shutil.copy2(source, path)
+    con = duckdb.connect(str(path))
+    con.execute("UPDATE registration SET ace = ace * ? WHERE method = 'transfer'", [scale])
+    con.close()
+    return path
+
+
+def _state(rev: str, name: str | None, params: dict, stamp: str | None = None) -> dict:
+    data = {"rev": rev, "timestamp": stamp, "params": {"params.yaml": {"data": params}}}
+    return {"rev": rev, "name": name, "data": data, "error": None, "experiments": None}
+
+
+@pytest.fixture
+def sweep(tmp_path: Path, source_db: Path):
+    """A git repo: a baseline and, as DVC would list them, two experiments with results, one
+    with a stale database, one that predates the database, one whose database has an older
+    schema and one that failed."""
+    root = tmp_path / "repo"
+    (root / "reports").mkdir(parents=True)
+    _git(root, "init", "-q")
+    base = _commit(root, 1.0, source_db)
+    shutil.copy2(source_db, tmp_path / "workspace.duckdb")
+    revs = {}
+    for name, weight, db, md5 in (
+        ("exp-half", 0.5, _variant_db(tmp_path, source_db, "half", 0.5), None),
+        ("exp-double", 2.0, _variant_db(tmp_path, source_db, "double", 3.0), None),
+        ("exp-stale", 4.0, source_db, "0" * 32),
+        ("exp-old", 8.0, None, None),
+        ("exp-schema", 0.25, OLD_DB, None),
+    ):
+        _git(root, "checkout", "-q", base)
+        revs[name] = _commit(root, weight, db, md5)
+    _git(root, "checkout", "-q", base)
+    baseline = _state(base, "main", _params(1.0))
+    baseline["experiments"] = [
+        {"revs": [_state(revs[n], n, _params(w), f"2024-01-0{i + 1}T00:00:00")],
+         "executor": None, "name": n}
+        for i, (n, w) in enumerate(
+            (("exp-half", 0.5), ("exp-double", 2.0), ("exp-stale", 4.0), ("exp-old", 8.0),
+             ("exp-schema", 0.25))
+        )
+    ] + [
+        {"revs": [{**_state("f" * 40, None, _params(16.0)),
+                   "error": {"msg": "stage failed", "type": ""}}],
+         "executor": {"state": "failed", "name": "exp-failed", "local": None},
+         "name": "exp-failed"},
+    ]  # fmt: skip
+    entries = [_state("workspace", None, _params(1.0)), baseline]
+    return root, parse_exp_show(entries, base), revs
+
+
+def _rows(db: Path, sql: str) -> list[tuple]:
+    con = open_database(db)
+    try:
+        return query(con, sql).rows
+    finally:
+        con.close()
+
+
+def test_flatten_dotted_keys() -> None:
+    assert flatten({"a": {"b": 1, "c": [1, 2]}, "d": {}}) == {"a.b": 1, "a.c": [1, 2], "d": {}}
+
+
+def test_collect_every_experiment_with_params_and_reasons(
+    sweep, tmp_path: Path, source_db: Path
+) -> None:
+    root, found, revs = sweep
+    out = tmp_path / "experiments.duckdb"
+    summary = collect(root, out, experiments=found)
+    assert [s[0] for s in summary] == [
+        "workspace", "exp-half", "exp-double", "exp-stale", "exp-old", "exp-schema",
+        "exp-failed",
+    ]  # fmt: skip
+    assert not list(out.parent.glob(".*tmp*"))
+    rows = _rows(
+        out,
+        f'SELECT experiment, rev, loaded, reason, "{TRANSFER}", changed FROM experiments',
+    )
+    by_name = {r[0]: r for r in rows}
+    assert by_name["exp-half"][1:5] == (revs["exp-half"], True, None, 0.5)
+    assert by_name["exp-half"][5] == f"{TRANSFER}=0.5"
+    assert by_name["workspace"][2] is True and by_name["workspace"][5] == ""
+    assert "stale" in by_name["exp-stale"][3] and not by_name["exp-stale"][2]
+    assert "predates" in by_name["exp-old"][3]
+    assert "failed" in by_name["exp-failed"][3] and "stage failed" in by_name["exp-failed"][3]
+    n = _rows(source_db, "SELECT count(*) FROM registration")[0][0]
+    old = _rows(OLD_DB, "SELECT count(*) FROM registration")[0][0]
+    counts = dict(_rows(out, "SELECT experiment, count(*) FROM registration GROUP BY ALL"))
+    assert counts == {"workspace": n, "exp-half": n, "exp-double": n, "exp-schema": old}
+    lacking = dict(_rows(out, "SELECT experiment, lacking FROM experiments"))
+    assert lacking["exp-half"] == "" and "features.n_gt_source" in lacking["exp-schema"]
+    # the columns of results.duckdb, after experiment and rev
+    for table in ("registration", "features", "matches"):
+        ours = [r[0] for r in _rows(out, f"DESCRIBE {table}")]
+        theirs = [r[0] for r in _rows(source_db, f"DESCRIBE {table}")]
+        assert ours == ["experiment", "rev", *theirs]
+
+
+def test_views_per_experiment_equal_each_database(sweep, tmp_path: Path) -> None:
+    root, found, _ = sweep
+    out = tmp_path / "experiments.duckdb"
+    collect(root, out, experiments=found)
+    for name, db in (("workspace", tmp_path / "workspace.duckdb"),
+                     ("exp-double", tmp_path / "double.duckdb")):  # fmt: skip
+        for view, order in (("method_success", "pipeline, method, eps"), ("method_features", "1")):
+            ours = _rows(
+                out,
+                f"SELECT * EXCLUDE (experiment) FROM {view} WHERE experiment = '{name}' "
+                f"ORDER BY {order}",
+            )
+            theirs = _rows(db, f"SELECT * FROM {view} ORDER BY {order}")
+            assert ours == theirs and ours
+
+
+def test_collect_twice_gives_the_same_content(sweep, tmp_path: Path) -> None:
+    root, found, _ = sweep
+    a, b = tmp_path / "a.duckdb", tmp_path / "b.duckdb"
+    collect(root, a, experiments=found)
+    collect(root, b, experiments=found)
+    for table in ("experiments", "params", "registration", "features", "matches", "methods"):
+        assert _rows(a, f"SELECT * FROM {table}") == _rows(b, f"SELECT * FROM {table}")
+
+
+def test_sweep_sql_files(sweep, tmp_path: Path) -> None:
+    root, found, _ = sweep
+    out = tmp_path / "experiments.duckdb"
+    collect(root, out, experiments=found)
+    sql = (ROOT / "reports/sql/sweep_success.sql").read_text()
+    con = open_database(out)
+    try:
+        result = query(con, sql)
+    finally:
+        con.close()
+    rows = [dict(zip(result.columns, r)) for r in result.rows]
+    transfer = {(r["experiment"], r["eps"]): r for r in rows if r["method"] == "transfer"
+                and r["pipeline"] == "weighted"}  # fmt: skip
+    assert {k[0] for k in transfer} == {"workspace", "exp-half", "exp-double", "exp-schema"}
+    assert transfer[("exp-half", 10.0)]["lambda_t"] == 0.5
+    assert transfer[("workspace", 10.0)]["lambda_t"] == 1.0
+    assert transfer[("exp-half", 10.0)]["lambda_d"] == 1.0
+    assert all(r["lambda_t"] is None for r in rows if r["method"] == "sift")
+    # a tripled ACE can only lose successes
+    assert transfer[("exp-double", 10.0)]["successes"] <= transfer[("workspace", 10.0)][
+        "successes"]  # fmt: skip
+    columns, bounded = with_intervals(result.columns, result.rows)
+    assert columns[-2:] == ["low", "high"]
+    assert all(r[-2] <= r[columns.index("success")] <= r[-1] for r in bounded)
+
+    pairs = _rows(out, (ROOT / "reports/sql/sweep_pairs.sql").read_text())
+    assert pairs and {r[0] for r in pairs} == {"transfer"}
+    assert all(r[8] != r[9] for r in pairs)
+
+
+def test_cli_collect_and_success(sweep, tmp_path: Path, monkeypatch, capsys) -> None:
+    root, found, _ = sweep
+    monkeypatch.setattr("xspec.experiments.list_experiments", lambda *_a, **_k: found)
+    out = tmp_path / "cli.duckdb"
+    assert main(["experiments", "collect", "--repo", str(root), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "4 of 7 experiments loaded" in printed and "exp-old: no rows" in printed
+    sql = ROOT / "reports/sql/sweep_success.sql"
+    assert main(["experiments", "success", "--db", str(out), "-f", str(sql), "--format",
+                 "json"]) == 0  # fmt: skip
+    rows = json.loads(capsys.readouterr().out)
+    assert rows and {"low", "high", "successes", "pairs"} <= set(rows[0])
+    sql = 'SELECT count(*) AS n FROM experiments WHERE "' + TRANSFER + '" = 0.5'
+    assert main(["query", sql, "--db", str(out), "--format", "json"]) == 0
+    assert json.loads(capsys.readouterr().out) == [{"n": 1}]
+    # the query connection stays sandboxed
+    assert main(["query", "SELECT * FROM read_text('/etc/hostname')", "--db", str(out)]) == 2

@@ -1,0 +1,493 @@
+"""Every DVC experiment's per-pair results in one DuckDB file (``xspec experiments collect``).
+
+An ablation is a set of DVC experiments (``dvc exp run --queue -S 'key=v1,v2'``, then
+``dvc queue start`` or ``dvc exp run --run-all``), each a git commit under ``refs/exps``. This
+module lists them with ``dvc exp show --json`` and reads each one's results from its commit,
+never checking anything out:
+
+- the rows come from the experiment's committed ``reports/results.duckdb`` (``git show
+  <rev>:reports/results.duckdb``). The ``report`` stage writes it with ``cache: false``, so it is
+  a git blob of the experiment commit: it is there wherever the experiment ref is (after ``dvc
+  exp pull`` or a plain ``git fetch`` of ``refs/exps``), with no DVC cache or remote, and it
+  holds exactly the rows, ``methods`` and ``runs`` the report stage built (the CSV files of
+  ``results/score`` live only in the DVC cache, which may be garbage-collected or never pulled,
+  and rebuilding from them would need that rev's code). The blob is checked against the md5 that
+  rev's ``dvc.lock`` records for it: a database that is not the one the pipeline recorded is
+  "stale", and its rows are not loaded;
+- the params come from ``dvc exp show`` (the experiment's ``params.yaml``), flattened to one
+  column per key.
+
+The database (tables, one row per ...):
+
+- ``experiments``: experiment (and the workspace, ``experiment = 'workspace'``):
+  ``experiment`` (DVC's name), ``rev`` (its commit; ``workspace`` for the workspace),
+  ``baseline`` (the commit it was run on), ``baseline_name`` (its branch, if any), ``created``
+  (TIMESTAMP, UTC, DVC's commit time; the report's time for the workspace), ``state``
+  (``success``, ``failed``, ``queued``, ``running``), ``loaded`` (BOOLEAN: its rows are in the
+  tables), ``reason`` (why not, NULL when loaded), ``lacking`` (the columns, ``table.column``,
+  that an older database did not have and that are NULL in its rows; '' for none), ``changed`` (the params keys that differ from
+  the baseline commit's, ``key=value`` joined by ``, ``; '' for none), then every params key as a
+  column named by its dotted path (e.g. ``"finetune.variants.transfer.loss.transfer"``; lists
+  and mappings as JSON text).
+- ``params``: experiment × params key: ``experiment, key, value`` (JSON text), ``number``
+  (DOUBLE when the value is a number, else NULL): a GROUP BY over any key without naming its
+  column.
+- ``registration``, ``features``, ``matches``, ``methods``, ``runs``: the tables of
+  ``results.duckdb`` (:mod:`xspec.evaluation.results`, same columns), each preceded by
+  ``experiment`` and ``rev``.
+- views ``method_features`` and ``method_success``: those of ``reports/sql/views.sql`` per
+  experiment (``experiment`` first; ``eps`` from each experiment's own run).
+
+Collecting twice gives the same content (rows in a fixed order, nothing time-dependent added);
+the file is written to a temporary name and moved into place.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any
+
+import duckdb
+import yaml
+
+from xspec.errors import UserError
+from xspec.evaluation.results import SCHEMA
+
+DB = "reports/results.duckdb"
+LOCK = "dvc.lock"
+WORKSPACE = "workspace"
+TABLES = ("registration", "features", "matches", "methods", "runs")
+
+VIEWS = """
+CREATE VIEW method_features AS
+WITH ranked AS (
+    SELECT experiment, method, correct, correct_source, row_number() OVER w AS k,
+        sum(correct::INTEGER) OVER w AS hits_st, sum(correct_source::INTEGER) OVER w AS hits_ts
+    FROM matches
+    WINDOW w AS (PARTITION BY experiment, method ORDER BY distance, idx
+                 ROWS BETWEEN UNBOUNDED PRECEDING AND CURRENT ROW)
+),
+interpolated AS (
+    SELECT experiment, method, correct, correct_source,
+        max(hits_st / k) OVER v AS p_st, max(hits_ts / k) OVER v AS p_ts
+    FROM ranked
+    WINDOW v AS (PARTITION BY experiment, method ORDER BY k
+                 ROWS BETWEEN CURRENT ROW AND UNBOUNDED FOLLOWING)
+),
+area AS (
+    SELECT experiment, method, sum(CASE WHEN correct THEN p_st ELSE 0 END) AS area_st,
+        sum(CASE WHEN correct_source THEN p_ts ELSE 0 END) AS area_ts
+    FROM interpolated GROUP BY experiment, method
+),
+per_pair AS (
+    SELECT experiment, method, count(*) AS pairs, avg(n_keypoints) AS n_keypoints,
+        avg(repeatability) AS repeatability, avg(matching_score) AS matching_score,
+        avg(mma) AS mma, sum(n_gt_source) AS n_gt_st, sum(n_gt_target) AS n_gt_ts
+    FROM features GROUP BY experiment, method
+)
+SELECT experiment, method, pairs, n_keypoints, repeatability, matching_score, mma,
+    (coalesce(area_st / nullif(n_gt_st, 0), 0.0)
+        + coalesce(area_ts / nullif(n_gt_ts, 0), 0.0)) / 2 AS map
+FROM per_pair LEFT JOIN area USING (experiment, method);
+
+CREATE VIEW method_success AS
+WITH latest AS (
+    SELECT experiment, arg_max(params, created) AS params FROM runs GROUP BY experiment
+),
+eps AS (
+    SELECT experiment,
+        unnest(CAST(params -> '$.evaluate.thresholds.success_px' AS DOUBLE[])) AS eps
+    FROM latest
+),
+targets AS (
+    SELECT experiment, method, position, kind, unnest(pipelines) AS pipeline, not_run
+    FROM methods
+)
+SELECT
+    t.experiment, t.pipeline, t.method, t.kind, t.position, e.eps,
+    count(r.pair) AS pairs,
+    count_if(NOT r.failed AND r.ace < e.eps) AS successes,
+    CASE WHEN count(r.pair) > 0
+        THEN count_if(NOT r.failed AND r.ace < e.eps) / count(r.pair) END AS success,
+    t.not_run
+FROM targets t
+JOIN eps e ON e.experiment = t.experiment
+LEFT JOIN registration r
+    ON r.experiment = t.experiment AND r.method = t.method AND r.pipeline = t.pipeline
+GROUP BY t.experiment, t.pipeline, t.method, t.kind, t.position, e.eps, t.not_run;
+"""
+
+
+class ExperimentsError(UserError):
+    """DVC or git could not list or read the experiments; the message says which and why."""
+
+
+@dataclass
+class Experiment:
+    """One experiment of ``dvc exp show`` (or the workspace)."""
+
+    name: str
+    rev: str
+    baseline: str
+    baseline_name: str | None
+    created: datetime | None
+    state: str
+    params: dict[str, Any]
+    baseline_params: dict[str, Any] = field(default_factory=dict)
+    error: str | None = None
+
+
+def _git(root: Path, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(["git", *args], cwd=root, capture_output=True, check=False)
+
+
+def git_blob(root: Path, rev: str, path: str) -> bytes | None:
+    """``path`` as committed in ``rev`` (None when the commit has no such file)."""
+    out = _git(root, "show", f"{rev}:{path}")
+    return out.stdout if out.returncode == 0 else None
+
+
+def _params_of(data: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Params of an exp show entry: params.yaml's keys as they are, other files' as file:key."""
+    files = (data or {}).get("params") or {}
+    out: dict[str, Any] = {}
+    for name in sorted(files):
+        values = (files[name] or {}).get("data") or {}
+        if name == "params.yaml":
+            out.update(values)
+        else:
+            out[name] = values
+    return out
+
+
+def _timestamp(data: Mapping[str, Any] | None) -> datetime | None:
+    value = (data or {}).get("timestamp")
+    if not value:
+        return None
+    stamp = datetime.fromisoformat(value)
+    if stamp.tzinfo is not None:
+        stamp = stamp.astimezone(timezone.utc).replace(tzinfo=None)
+    return stamp
+
+
+def parse_exp_show(entries: Sequence[Mapping[str, Any]], head: str) -> list[Experiment]:
+    """The experiments (and the workspace) of ``dvc exp show --json`` output.
+
+    Args:
+        entries: the parsed JSON: a list of baseline states (``rev``, ``name``, ``data``,
+            ``experiments``: ranges of ``revs`` with an ``executor``), ``rev: workspace`` first.
+        head: the commit the workspace is at (its baseline).
+    """
+    baselines = {e["rev"]: e for e in entries if e.get("rev") != WORKSPACE}
+    found: list[Experiment] = []
+    for entry in entries:
+        if entry.get("rev") == WORKSPACE:
+            base = baselines.get(head, {})
+            found.append(
+                Experiment(
+                    WORKSPACE, WORKSPACE, head, base.get("name"), None, "success",
+                    _params_of(entry.get("data")), _params_of(base.get("data")),
+                    (entry.get("error") or {}).get("msg"),
+                )  # fmt: skip
+            )
+            continue
+        for exp_range in entry.get("experiments") or []:
+            revs = exp_range.get("revs") or []
+            if not revs:
+                continue
+            tip = revs[0]
+            executor = exp_range.get("executor") or {}
+            name = exp_range.get("name") or tip.get("name") or tip["rev"][:7]
+            found.append(
+                Experiment(
+                    name, tip["rev"], entry["rev"], entry.get("name"),
+                    _timestamp(tip.get("data")), executor.get("state") or "success",
+                    _params_of(tip.get("data")), _params_of(entry.get("data")),
+                    (tip.get("error") or {}).get("msg"),
+                )  # fmt: skip
+            )
+    return found
+
+
+def list_experiments(root: str | Path, all_commits: bool = False) -> list[Experiment]:
+    """Every experiment ``dvc exp show --json`` lists (of HEAD's baseline, or of every commit
+    with ``all_commits``), and the workspace, in a fixed order (workspace first, then by
+    baseline, creation time and name)."""
+    root = Path(root)
+    head = _git(root, "rev-parse", "HEAD")
+    if head.returncode != 0:
+        raise ExperimentsError(f"{root}: not a git repository with a commit (DVC experiments "
+                               "need one)")  # fmt: skip
+    cmd = [sys.executable, "-m", "dvc", "exp", "show", "--json"]
+    if all_commits:
+        cmd.append("--all-commits")
+    env = dict(os.environ, DVC_NO_ANALYTICS="1")
+    out = subprocess.run(cmd, cwd=root, capture_output=True, text=True, check=False, env=env)
+    if out.returncode != 0:
+        raise ExperimentsError(f"`dvc exp show --json` failed in {root}: {out.stderr.strip()}")
+    try:
+        entries = json.loads(out.stdout)
+    except json.JSONDecodeError as err:
+        raise ExperimentsError(f"`dvc exp show --json`: not JSON ({err})") from err
+    found = parse_exp_show(entries, head.stdout.decode().strip())
+    order = {e["rev"]: i for i, e in enumerate(entries)}
+    found.sort(
+        key=lambda x: (
+            x.name != WORKSPACE, order.get(x.baseline, 0), x.created or datetime.min, x.name
+        )
+    )
+    return found
+
+
+def flatten(params: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """Nested mappings to dotted keys (``{"a": {"b": 1}}`` -> ``{"a.b": 1}``); lists stay."""
+    out: dict[str, Any] = {}
+    for key, value in params.items():
+        dotted = f"{prefix}{key}"
+        if isinstance(value, Mapping) and value:
+            out.update(flatten(value, dotted + "."))
+        else:
+            out[dotted] = value
+    return out
+
+
+def _column_type(values: Sequence[Any]) -> str:
+    present = [v for v in values if v is not None]
+    if present and all(isinstance(v, bool) for v in present):
+        return "BOOLEAN"
+    if present and all(isinstance(v, int) and not isinstance(v, bool) for v in present):
+        return "BIGINT"
+    if present and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in present):
+        return "DOUBLE"
+    return "VARCHAR"
+
+
+def _cell(value: Any, kind: str) -> Any:
+    if value is None or kind != "VARCHAR":
+        return value
+    return value if isinstance(value, str) else json.dumps(value, sort_keys=True)
+
+
+def _changed(params: Mapping[str, Any], baseline: Mapping[str, Any]) -> str:
+    if not baseline:
+        return ""
+    ours, theirs = flatten(params), flatten(baseline)
+    keys = sorted(k for k in set(ours) | set(theirs) if ours.get(k) != theirs.get(k))
+    return ", ".join(f"{k}={json.dumps(ours.get(k))}" for k in keys)
+
+
+def _lock_md5(lock: bytes | None, path: str) -> str | None:
+    """The md5 ``dvc.lock`` records for the output ``path`` (None when it records none)."""
+    if lock is None:
+        return None
+    try:
+        stages = (yaml.safe_load(lock) or {}).get("stages") or {}
+    except yaml.YAMLError:
+        return None
+    for stage in stages.values():
+        for out in (stage or {}).get("outs") or []:
+            if out.get("path") == path:
+                return out.get("md5")
+    return None
+
+
+def _results_of(root: Path, exp: Experiment) -> tuple[bytes | None, str | None]:
+    """(the experiment's results database, None) or (None, why it has none)."""
+    if exp.state != "success":
+        detail = f": {exp.error}" if exp.error else ""
+        hint = " (see `dvc queue logs " + exp.name + "`)" if exp.state == "failed" else ""
+        return None, f"experiment {exp.state}{detail}{hint}"
+    if exp.name == WORKSPACE:
+        db_path, lock_path = root / DB, root / LOCK
+        blob = db_path.read_bytes() if db_path.is_file() else None
+        lock = lock_path.read_bytes() if lock_path.is_file() else None
+        where = "the workspace"
+    else:
+        blob, lock = git_blob(root, exp.rev, DB), git_blob(root, exp.rev, LOCK)
+        where = f"commit {exp.rev[:7]}"
+    if blob is None:
+        return None, f"no {DB} in {where} (its report stage did not run, or predates it)"
+    recorded = _lock_md5(lock, DB)
+    if recorded is None:
+        return None, f"{where}: {LOCK} records no {DB} (its report stage never completed)"
+    if hashlib.md5(blob).hexdigest() != recorded:
+        return None, f"{where}: {DB} is not the one {LOCK} records (stale; run `dvc repro`)"
+    return blob, None
+
+
+def _create_tables(con: duckdb.DuckDBPyConnection, params_columns: Mapping[str, str]) -> None:
+    """Empty tables: the results tables' columns (from ``SCHEMA``) with experiment and rev."""
+    own = con.execute("SELECT current_database()").fetchone()[0]
+    con.execute("ATTACH ':memory:' AS template")
+    con.execute("USE template")
+    con.execute(SCHEMA)
+    con.execute(f'USE "{own}"')
+    for table in TABLES:
+        con.execute(
+            f"CREATE TABLE {table} AS SELECT ''::VARCHAR AS experiment, ''::VARCHAR AS rev, * "
+            f"FROM template.{table} LIMIT 0"
+        )
+    con.execute("DETACH template")
+    extra = "".join(f', "{k}" {t}' for k, t in params_columns.items())
+    con.execute(
+        "CREATE TABLE experiments (experiment VARCHAR PRIMARY KEY, rev VARCHAR, baseline VARCHAR,"
+        " baseline_name VARCHAR, created TIMESTAMP, state VARCHAR, loaded BOOLEAN,"
+        f" reason VARCHAR, lacking VARCHAR, changed VARCHAR{extra})"
+    )
+    con.execute("CREATE TABLE params (experiment VARCHAR, key VARCHAR, value VARCHAR, "
+                "number DOUBLE)")  # fmt: skip
+
+
+def _unique_names(found: Sequence[Experiment]) -> list[str]:
+    names, seen = [], set()
+    for exp in found:
+        name = exp.name if exp.name not in seen else f"{exp.name}@{exp.rev[:7]}"
+        seen.add(name)
+        names.append(name)
+    return names
+
+
+def _columns(con: duckdb.DuckDBPyConnection, catalog: str, table: str) -> list[str]:
+    return [
+        r[0]
+        for r in con.execute(
+            "SELECT column_name FROM information_schema.columns WHERE table_catalog = ? "
+            "AND table_name = ? ORDER BY ordinal_position",
+            [catalog, table],
+        ).fetchall()
+    ]
+
+
+def _load(
+    con: duckdb.DuckDBPyConnection, name: str, rev: str, blob: bytes, tmp: Path
+) -> tuple[str, str]:
+    """Copy one experiment's rows; returns (why they could not be read or '', the columns its
+    older database lacks, NULL here, or '')."""
+    path = tmp / "experiment.duckdb"
+    path.write_bytes(blob)
+    try:
+        con.execute(f"ATTACH '{path}' AS src (READ_ONLY)")
+    except duckdb.Error as err:
+        path.unlink()
+        return f"{DB} of {rev[:7]} is not a readable DuckDB database: {err}", ""
+    own = con.execute("SELECT current_database()").fetchone()[0]
+    lacking = [
+        f"{table}.{c}"
+        for table in TABLES
+        for c in _columns(con, own, table)[2:]
+        if c not in _columns(con, "src", table)
+    ]
+    try:
+        con.execute("BEGIN")
+        for table in TABLES:
+            con.execute(
+                f"INSERT INTO {table} BY NAME SELECT ? AS experiment, ? AS rev, * "
+                f"FROM src.{table}",
+                [name, rev],
+            )
+        con.execute("COMMIT")
+        return "", ", ".join(lacking)
+    except duckdb.Error as err:
+        con.execute("ROLLBACK")
+        return f"{DB} of {rev[:7]} does not have the results tables' columns: {err}", ""
+    finally:
+        con.execute("DETACH src")
+        path.unlink()
+
+
+def collect(
+    root: str | Path,
+    out: str | Path = "reports/experiments.duckdb",
+    experiments: Sequence[Experiment] | None = None,
+    all_commits: bool = False,
+) -> list[tuple[str, bool, str | None]]:
+    """Write the experiments database (module docstring) of the DVC project at ``root``.
+
+    Args:
+        root: the project (a git repository with DVC).
+        out: the DuckDB file to (re)create, relative to ``root`` unless absolute.
+        experiments: the experiments to read (default: :func:`list_experiments`).
+        all_commits: list the experiments of every commit, not only HEAD's.
+
+    Returns:
+        (experiment, loaded, reason) of every experiment, in the database's order.
+    """
+    root = Path(root)
+    out = Path(out) if Path(out).is_absolute() else root / out
+    found = list(experiments) if experiments is not None else list_experiments(root, all_commits)
+    names = _unique_names(found)
+    flat = [flatten(e.params) for e in found]
+    keys = sorted({k for f in flat for k in f})
+    columns = {k: _column_type([f.get(k) for f in flat]) for k in keys}
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_db = out.with_name(f".{out.name}.tmp")
+    for stale in (tmp_db, tmp_db.with_name(tmp_db.name + ".wal")):
+        stale.unlink(missing_ok=True)
+    summary = []
+    try:
+        con = duckdb.connect(str(tmp_db))
+        try:
+            _create_tables(con, columns)
+            with tempfile.TemporaryDirectory() as scratch:
+                for name, exp, params in zip(names, found, flat, strict=True):
+                    blob, reason = _results_of(root, exp)
+                    lacking = ""
+                    if blob is not None:
+                        reason, lacking = _load(con, name, exp.rev, blob, Path(scratch))
+                        reason = reason or None
+                    created = exp.created
+                    if created is None and reason is None:
+                        created = con.execute(
+                            "SELECT max(created) FROM runs WHERE experiment = ?", [name]
+                        ).fetchone()[0]
+                    values = [_cell(params.get(k), t) for k, t in columns.items()]
+                    con.execute(
+                        f"INSERT INTO experiments VALUES ({', '.join(['?'] * (10 + len(keys)))})",
+                        [
+                            name, exp.rev, exp.baseline, exp.baseline_name, created, exp.state,
+                            reason is None, reason, lacking,
+                            _changed(exp.params, exp.baseline_params),
+                            *values,
+                        ],
+                    )  # fmt: skip
+                    con.executemany(
+                        "INSERT INTO params VALUES (?, ?, ?, ?)",
+                        [
+                            [name, k, json.dumps(params[k], sort_keys=True),
+                             float(params[k]) if isinstance(params[k], (int, float))
+                             and not isinstance(params[k], bool) else None]
+                            for k in keys if k in params
+                        ],
+                    )  # fmt: skip
+                    summary.append((name, reason is None, reason))
+            con.execute(VIEWS)
+        finally:
+            con.close()
+        os.replace(tmp_db, out)
+    except BaseException:
+        tmp_db.unlink(missing_ok=True)
+        raise
+    return summary
+
+
+def with_intervals(columns: list[str], rows: list[tuple]) -> tuple[list[str], list[tuple]]:
+    """Add ``low, high`` (95 % Clopper–Pearson) to rows with ``successes`` and ``pairs``."""
+    from xspec.report.intervals import clopper_pearson
+
+    if "successes" not in columns or "pairs" not in columns:
+        raise UserError("the query gives no `successes` and `pairs` columns to bound")
+    s, n = columns.index("successes"), columns.index("pairs")
+    out = []
+    for row in rows:
+        low, high = (None, None) if not row[n] else clopper_pearson(row[s], row[n])
+        out.append((*row, low, high))
+    return [*columns, "low", "high"], out
