@@ -217,6 +217,80 @@ def test_repro_reports_results_in_duckdb(project: Path) -> None:
         assert (project / f"reports/figures/{name}.png").stat().st_size > 5_000
 
 
+def test_sweep_experiments_collected_into_duckdb(project: Path, tmp_path: Path) -> None:
+    """`xspec experiments sweep` queues a grid over one loss weight as DVC experiments and runs
+    it (only that variant's fine-tuning and what reads it); `xspec experiments collect` puts
+    both experiments' per-pair rows, read from their commits, beside the workspace's, with
+    their params, and the success rates equal each experiment's own metrics/report.json."""
+    key = "finetune.variants.transfer.loss.transfer"
+    out = _run(
+        ["xspec", "experiments", "sweep", "transfer", "transfer=0.5,2.0", "--name", "lt",
+         "--run"],
+        project,
+    )  # fmt: skip
+    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    assert "finetune@transfer" in ran
+    assert ran <= {"finetune@transfer", "predict@transfer", "score", "report"}
+    db = tmp_path / "experiments.duckdb"
+    out = _run(["xspec", "experiments", "collect", "--out", str(db)], project)
+    assert "3 of 3 experiments loaded" in out
+    rows = json.loads(
+        _run(
+            [
+                "xspec",
+                "query",
+                f'SELECT experiment, rev, loaded, "{key}" AS weight FROM '
+                "experiments ORDER BY experiment",
+                "--db",
+                str(db),
+                "--format",
+                "json",
+            ],
+            project,
+        )  # fmt: skip
+    )
+    assert [(r["experiment"], r["loaded"], r["weight"]) for r in rows] == [
+        ("lt-1", True, 0.5), ("lt-2", True, 2.0), ("workspace", True, 1.0)
+    ]  # fmt: skip
+    success = json.loads(
+        _run(
+            [
+                "xspec",
+                "query",
+                "SELECT experiment, method, pipeline, eps, success FROM "
+                "method_success WHERE not_run IS NULL",
+                "--db",
+                str(db),
+                "--format",
+                "json",
+            ],
+            project,
+        )  # fmt: skip
+    )
+    revs = {r["experiment"]: r["rev"] for r in rows}
+    for name, rev in revs.items():
+        if name == "workspace":
+            metrics = json.loads((project / "metrics/report.json").read_text())
+        else:
+            metrics = json.loads(_run(["git", "show", f"{rev}:metrics/report.json"], project))
+        ours = {
+            (r["method"], r["pipeline"], f"success@{r['eps']:g}"): r["success"]
+            for r in success
+            if r["experiment"] == name
+        }
+        theirs = {
+            (m, p, k): v for m, ps in metrics.items() for p, ks in ps.items() for k, v in ks.items()
+        }
+        assert ours == pytest.approx(theirs) and ours
+    sweep = json.loads(
+        _run(["xspec", "experiments", "success", "--db", str(db), "--format", "json"], project)
+    )
+    weights = {r["experiment"]: r["lambda_t"] for r in sweep if r["method"] == "transfer"}
+    assert weights == {"lt-1": 0.5, "lt-2": 2.0, "workspace": 1.0}
+    assert all(r["low"] <= r["success"] <= r["high"] for r in sweep)
+    _run(["xspec", "query", "--file", "reports/sql/sweep_pairs.sql", "--db", str(db)], project)
+
+
 def test_exp_run_threshold_rescores_without_networks(project: Path) -> None:
     """`dvc exp run -S evaluate.thresholds.correct_px=2` reruns scoring and the report only, and
     the stricter threshold counts no more correct matches."""

@@ -198,7 +198,7 @@ def test_sweep_sql_files(sweep, tmp_path: Path) -> None:
         result = query(con, sql)
     finally:
         con.close()
-    rows = [dict(zip(result.columns, r)) for r in result.rows]
+    rows = [dict(zip(result.columns, r, strict=True)) for r in result.rows]
     transfer = {(r["experiment"], r["eps"]): r for r in rows if r["method"] == "transfer"
                 and r["pipeline"] == "weighted"}  # fmt: skip
     assert {k[0] for k in transfer} == {"workspace", "exp-half", "exp-double", "exp-schema"}
@@ -235,3 +235,25 @@ def test_cli_collect_and_success(sweep, tmp_path: Path, monkeypatch, capsys) -> 
     assert json.loads(capsys.readouterr().out) == [{"n": 1}]
     # the query connection stays sandboxed
     assert main(["query", "SELECT * FROM read_text('/etc/hostname')", "--db", str(out)]) == 2
+
+
+def test_sweep_commands_queue_a_grid_with_the_checkpoints(tmp_path: Path) -> None:
+    from xspec.errors import UserError
+    from xspec.experiments import sweep_commands
+
+    (tmp_path / "params.yaml").write_text(yaml.safe_dump(_params(1.0)))
+    for ckpt in ("models/pretrain/multipoint_w.ckpt", "models/finetune/transfer.ckpt"):
+        (tmp_path / ckpt).parent.mkdir(parents=True, exist_ok=True)
+        (tmp_path / ckpt).write_bytes(b"x")
+    queue, run = sweep_commands(tmp_path, "transfer", {"transfer": "0.5, 2", "corner": "1"}, "lt")
+    assert queue[3:] == [
+        "exp", "run", "--queue", "-n", "lt",
+        "-C", "models/finetune/transfer.ckpt", "-C", "models/pretrain/multipoint_w.ckpt",
+        "-S", f"{TRANSFER}=0.5,2", "-S", "finetune.variants.transfer.loss.corner=1",
+    ]  # fmt: skip
+    assert run[3:] == ["exp", "run", "--run-all", "-j", "1"]
+    for variant, grid in (("nope", {"transfer": "1"}), ("transfer", {"lr": "1"}),
+                          ("transfer", {"transfer": "-1"}), ("transfer", {"transfer": "a,1"}),
+                          ("transfer", {})):  # fmt: skip
+        with pytest.raises(UserError):
+            sweep_commands(tmp_path, variant, grid)

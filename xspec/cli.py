@@ -97,6 +97,29 @@ def _experiments_collect(args: argparse.Namespace) -> int:
     return 0
 
 
+def _experiments_sweep(args: argparse.Namespace) -> int:
+    import shlex
+    import subprocess
+
+    from xspec.errors import UserError
+    from xspec.experiments import sweep_commands
+
+    grid = {}
+    for item in args.weights:
+        weight, sep, values = item.partition("=")
+        if not sep:
+            raise UserError(f"{item}: give WEIGHT=v1,v2,...")
+        grid[weight.strip()] = values
+    queue, run = sweep_commands(args.repo, args.variant, grid, args.name, args.jobs)
+    for cmd in (queue, run) if args.run else (queue,):
+        print("$ " + shlex.join(["dvc", *cmd[3:]]), flush=True)
+        if subprocess.run(cmd, cwd=args.repo, check=False).returncode != 0:
+            raise UserError(f"`dvc {' '.join(cmd[3:5])}` failed (see its output above)")
+    if not args.run:
+        print("queued; run them with `dvc exp run --run-all` (or `dvc queue start`)")
+    return 0
+
+
 def _experiments_success(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -195,6 +218,23 @@ def build_parser() -> argparse.ArgumentParser:
         "--all-commits", action="store_true", help="experiments of every commit, not only HEAD's"
     )
     exp_collect.set_defaults(func=_experiments_collect)
+    exp_sweep = exp_sub.add_parser(
+        "sweep",
+        help="queue a grid over one fine-tuning variant's loss weights as DVC experiments "
+        "(dvc exp run --queue -S, the checkpoints copied in) and, with --run, run it",
+    )
+    exp_sweep.add_argument("variant", help="a finetune.variants key, e.g. transfer")
+    exp_sweep.add_argument(
+        "weights",
+        nargs="+",
+        help="WEIGHT=v1,v2,... with WEIGHT one of transfer, corner, frobenius, descriptor, "
+        "detector (lambda_T, C, F, D, K); several give their product",
+    )
+    exp_sweep.add_argument("--name", "-n", help="experiment names <name>-1, <name>-2, ...")
+    exp_sweep.add_argument("--run", action="store_true", help="then run the queue")
+    exp_sweep.add_argument("--jobs", "-j", type=int, default=1, help="experiments at a time")
+    exp_sweep.add_argument("--repo", default=".", help="the project (default: here)")
+    exp_sweep.set_defaults(func=_experiments_sweep)
     exp_success = exp_sub.add_parser(
         "success",
         help="run a query with successes and pairs columns (default reports/sql/"

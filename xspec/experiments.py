@@ -25,8 +25,9 @@ The database (tables, one row per ...):
   (TIMESTAMP, UTC, DVC's commit time; the report's time for the workspace), ``state``
   (``success``, ``failed``, ``queued``, ``running``), ``loaded`` (BOOLEAN: its rows are in the
   tables), ``reason`` (why not, NULL when loaded), ``lacking`` (the columns, ``table.column``,
-  that an older database did not have and that are NULL in its rows; '' for none), ``changed`` (the params keys that differ from
-  the baseline commit's, ``key=value`` joined by ``, ``; '' for none), then every params key as a
+  that an older database did not have and that are NULL in its rows; '' for none),
+  ``changed`` (the params keys that differ from the baseline commit's, ``key=value`` joined by
+  ``, ``; '' for none), then every params key as a
   column named by its dotted path (e.g. ``"finetune.variants.transfer.loss.transfer"``; lists
   and mappings as JSON text).
 - ``params``: experiment × params key: ``experiment, key, value`` (JSON text), ``number``
@@ -194,8 +195,14 @@ def parse_exp_show(entries: Sequence[Mapping[str, Any]], head: str) -> list[Expe
             base = baselines.get(head, {})
             found.append(
                 Experiment(
-                    WORKSPACE, WORKSPACE, head, base.get("name"), None, "success",
-                    _params_of(entry.get("data")), _params_of(base.get("data")),
+                    WORKSPACE,
+                    WORKSPACE,
+                    head,
+                    base.get("name"),
+                    None,
+                    "success",
+                    _params_of(entry.get("data")),
+                    _params_of(base.get("data")),
                     (entry.get("error") or {}).get("msg"),
                 )  # fmt: skip
             )
@@ -209,9 +216,14 @@ def parse_exp_show(entries: Sequence[Mapping[str, Any]], head: str) -> list[Expe
             name = exp_range.get("name") or tip.get("name") or tip["rev"][:7]
             found.append(
                 Experiment(
-                    name, tip["rev"], entry["rev"], entry.get("name"),
-                    _timestamp(tip.get("data")), executor.get("state") or "success",
-                    _params_of(tip.get("data")), _params_of(entry.get("data")),
+                    name,
+                    tip["rev"],
+                    entry["rev"],
+                    entry.get("name"),
+                    _timestamp(tip.get("data")),
+                    executor.get("state") or "success",
+                    _params_of(tip.get("data")),
+                    _params_of(entry.get("data")),
                     (tip.get("error") or {}).get("msg"),
                 )  # fmt: skip
             )
@@ -242,7 +254,10 @@ def list_experiments(root: str | Path, all_commits: bool = False) -> list[Experi
     order = {e["rev"]: i for i, e in enumerate(entries)}
     found.sort(
         key=lambda x: (
-            x.name != WORKSPACE, order.get(x.baseline, 0), x.created or datetime.min, x.name
+            x.name != WORKSPACE,
+            order.get(x.baseline, 0),
+            x.created or datetime.min,
+            x.name,
         )
     )
     return found
@@ -390,8 +405,7 @@ def _load(
         con.execute("BEGIN")
         for table in TABLES:
             con.execute(
-                f"INSERT INTO {table} BY NAME SELECT ? AS experiment, ? AS rev, * "
-                f"FROM src.{table}",
+                f"INSERT INTO {table} BY NAME SELECT ? AS experiment, ? AS rev, * FROM src.{table}",
                 [name, rev],
             )
         con.execute("COMMIT")
@@ -477,6 +491,67 @@ def collect(
         tmp_db.unlink(missing_ok=True)
         raise
     return summary
+
+
+LOSS_WEIGHTS = ("transfer", "corner", "frobenius", "descriptor", "detector")
+
+
+def sweep_commands(
+    root: str | Path,
+    variant: str,
+    grid: Mapping[str, str],
+    name: str | None = None,
+    jobs: int = 1,
+) -> tuple[list[str], list[str]]:
+    """The two DVC commands of a grid over one fine-tuning variant's loss weights.
+
+    The first queues one experiment per point of the grid (``dvc exp run --queue -S
+    'finetune.variants.<variant>.loss.<weight>=v1,v2,...'``, DVC's own grid: the product over
+    the weights given); the second runs the queue (``dvc exp run --run-all``). Queued
+    experiments run in temporary copies of the project, which hold what git and the DVC cache
+    hold: the persistent training checkpoints (``models/*/*.ckpt``, ``persist: true, cache:
+    false``, git-ignored) are not there, DVC would count them as deleted outputs and pretrain
+    again. So every checkpoint of the workspace is copied in (``-C``); then each experiment
+    reruns ``finetune@<variant>`` and what reads its network (``predict@<variant>``, ``score``,
+    ``report``), never pretraining.
+
+    Args:
+        root: the project.
+        variant: a key of ``finetune.variants`` in ``root/params.yaml``.
+        grid: weight (one of :data:`LOSS_WEIGHTS`) -> comma-separated values, e.g. "0.5,1,2".
+        name: experiment name prefix (DVC names them ``<name>-1``, ``<name>-2``, ...).
+        jobs: experiments run at a time.
+
+    Raises:
+        UserError: an unknown variant or weight, a value that is not a number >= 0.
+    """
+    root = Path(root)
+    try:
+        params = yaml.safe_load((root / "params.yaml").read_text()) or {}
+    except (OSError, yaml.YAMLError) as err:
+        raise UserError(f"{root / 'params.yaml'}: cannot read it: {err}") from err
+    variants = (params.get("finetune") or {}).get("variants") or {}
+    if variant not in variants:
+        raise UserError(f"no finetune.variants.{variant} (variants: {', '.join(variants)})")
+    if not grid:
+        raise UserError(f"no weight to sweep; give WEIGHT=v1,v2 with WEIGHT of {LOSS_WEIGHTS}")
+    overrides = []
+    for weight, values in grid.items():
+        if weight not in LOSS_WEIGHTS:
+            raise UserError(f"{weight}: not a loss weight; one of {', '.join(LOSS_WEIGHTS)}")
+        items = [v.strip() for v in values.split(",")]
+        try:
+            bad = [v for v in items if not float(v) >= 0.0]
+        except ValueError:
+            bad = items
+        if bad or not items:
+            raise UserError(f"{weight}={values}: give numbers >= 0, separated by commas")
+        overrides += ["-S", f"finetune.variants.{variant}.loss.{weight}={','.join(items)}"]
+    copies = sorted(p.relative_to(root).as_posix() for p in root.glob("models/*/*.ckpt"))
+    dvc = [sys.executable, "-m", "dvc", "exp", "run"]
+    queue = [*dvc, "--queue", *(["-n", name] if name else [])]
+    queue += [x for path in copies for x in ("-C", path)] + overrides
+    return queue, [*dvc, "--run-all", "-j", str(jobs)]
 
 
 def with_intervals(columns: list[str], rows: list[tuple]) -> tuple[list[str], list[tuple]]:
