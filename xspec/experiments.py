@@ -395,12 +395,10 @@ def _load(
         path.unlink()
         return f"{DB} of {rev[:7]} is not a readable DuckDB database: {err}", ""
     own = con.execute("SELECT current_database()").fetchone()[0]
-    lacking = [
-        f"{table}.{c}"
-        for table in TABLES
-        for c in _columns(con, own, table)[2:]
-        if c not in _columns(con, "src", table)
-    ]
+    lacking = []
+    for table in TABLES:
+        theirs = set(_columns(con, "src", table))
+        lacking += [f"{table}.{c}" for c in _columns(con, own, table)[2:] if c not in theirs]
     try:
         con.execute("BEGIN")
         for table in TABLES:
@@ -446,7 +444,7 @@ def collect(
     tmp_db = out.with_name(f".{out.name}.tmp")
     for stale in (tmp_db, tmp_db.with_name(tmp_db.name + ".wal")):
         stale.unlink(missing_ok=True)
-    summary = []
+    summary, param_rows = [], []
     try:
         con = duckdb.connect(str(tmp_db))
         try:
@@ -473,16 +471,23 @@ def collect(
                             *values,
                         ],
                     )  # fmt: skip
-                    con.executemany(
-                        "INSERT INTO params VALUES (?, ?, ?, ?)",
-                        [
-                            [name, k, json.dumps(params[k], sort_keys=True),
-                             float(params[k]) if isinstance(params[k], (int, float))
-                             and not isinstance(params[k], bool) else None]
-                            for k in keys if k in params
-                        ],
-                    )  # fmt: skip
+                    for k in keys:
+                        if k in params:
+                            v = params[k]
+                            number = isinstance(v, (int, float)) and not isinstance(v, bool)
+                            param_rows.append(
+                                {"experiment": name, "key": k,
+                                 "value": json.dumps(v, sort_keys=True),
+                                 "number": float(v) if number else None}
+                            )  # fmt: skip
                     summary.append((name, reason is None, reason))
+            if param_rows:  # one statement: executemany is slow in DuckDB
+                con.execute(
+                    "INSERT INTO params SELECT unnest(p, recursive := true) FROM (SELECT "
+                    "?::STRUCT(experiment VARCHAR, key VARCHAR, value VARCHAR, number DOUBLE)[]"
+                    " AS p)",
+                    [param_rows],
+                )
             con.execute(VIEWS)
         finally:
             con.close()
