@@ -223,13 +223,16 @@ def test_sweep_experiments_collected_into_duckdb(project: Path, tmp_path: Path) 
     both experiments' per-pair rows, read from their commits, beside the workspace's, with
     their params, and the success rates equal each experiment's own metrics/report.json."""
     key = "finetune.variants.transfer.loss.transfer"
+    _run(["git", "add", "-A"], project)  # experiments are queued on a commit of the study
+    _run(["git", "-c", "user.name=ci", "-c", "user.email=ci@localhost", "commit", "-qm", "repro"],
+         project)  # fmt: skip
     out = _run(
         ["xspec", "experiments", "sweep", "transfer", "transfer=0.5,2.0", "--name", "lt",
          "--run"],
         project,
     )  # fmt: skip
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
-    assert "finetune@transfer" in ran
+    assert "finetune@transfer" in ran, out
     assert ran <= {"finetune@transfer", "predict@transfer", "score", "report"}
     db = tmp_path / "experiments.duckdb"
     out = _run(["xspec", "experiments", "collect", "--out", str(db)], project)

@@ -245,6 +245,12 @@ def test_sweep_commands_queue_a_grid_with_the_checkpoints(tmp_path: Path) -> Non
     for ckpt in ("models/pretrain/multipoint_w.ckpt", "models/finetune/transfer.ckpt"):
         (tmp_path / ckpt).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / ckpt).write_bytes(b"x")
+    _git(tmp_path, "init", "-q")
+    with pytest.raises(UserError, match="commit"):  # DVC's clone would lack the folders
+        sweep_commands(tmp_path, "transfer", {"transfer": "1"})
+    for folder in ("models/pretrain", "models/finetune"):
+        (tmp_path / folder / ".gitignore").write_text("/*.ckpt\n")
+    _git(tmp_path, "add", "-A")
     queue, run = sweep_commands(tmp_path, "transfer", {"transfer": "0.5, 2", "corner": "1"}, "lt")
     assert queue[3:] == [
         "exp", "run", "--queue", "-n", "lt",

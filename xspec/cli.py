@@ -117,6 +117,12 @@ def _experiments_sweep(args: argparse.Namespace) -> int:
             raise UserError(f"`dvc {' '.join(cmd[3:5])}` failed (see its output above)")
     if not args.run:
         print("queued; run them with `dvc exp run --run-all` (or `dvc queue start`)")
+        return 0
+    from xspec.experiments import list_experiments
+
+    failed = [e.name for e in list_experiments(args.repo) if e.state == "failed"]
+    if failed:
+        raise UserError(f"experiments failed: {', '.join(failed)} (`dvc queue logs <name>`)")
     return 0
 
 

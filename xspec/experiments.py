@@ -553,6 +553,13 @@ def sweep_commands(
             raise UserError(f"{weight}={values}: give numbers >= 0, separated by commas")
         overrides += ["-S", f"finetune.variants.{variant}.loss.{weight}={','.join(items)}"]
     copies = sorted(p.relative_to(root).as_posix() for p in root.glob("models/*/*.ckpt"))
+    for folder in sorted({str(Path(c).parent) for c in copies}):
+        if not _git(root, "ls-files", "--", folder).stdout.strip():
+            # DVC copies -C paths into a clone of the commit, where the folder must exist
+            raise UserError(
+                f"{folder}/ has no file in git: commit the study's state first (`git add -A && "
+                "git commit -m study` after `dvc repro`), experiments are queued on a commit"
+            )
     dvc = [sys.executable, "-m", "dvc", "exp", "run"]
     queue = [*dvc, "--queue", *(["-n", name] if name else [])]
     queue += [x for path in copies for x in ("-C", path)] + overrides
