@@ -350,8 +350,11 @@ def _preamble(params: dict[str, Any], pairs: int, paper: Paper) -> str:
         "over the test pairs.\n"
         f"- Feature metrics: a match is correct within {t['correct_px']:g} px "
         f"(`evaluate.thresholds.correct_px`), a keypoint repeated within "
-        f"{t['repeatability_px']:g} px (`evaluate.thresholds.repeatability_px`); mAP pools all "
-        "matches of a method into one ranking by descriptor distance.\n"
+        f"{t['repeatability_px']:g} px (`evaluate.thresholds.repeatability_px`); mAP is "
+        "MultiPoint's: all matches of a method ranked by descriptor distance, the area under "
+        "the interpolated precision-recall curve with recall over the ground-truth "
+        f"correspondences (keypoints with a detection of the other image within "
+        f"{t['correct_px']:g} px), the mean of both directions.\n"
         f'- Rows whose *numbers* read "{paper.label}" are the paper\'s published numbers, '
         f"measured on the real MultiPoint data ({paper.test_pairs} test pairs); rows reading "
         f'"{OURS}" are measured here, on this project\'s data. Compare orderings, not values.'
