@@ -19,7 +19,6 @@ from xspec.experiments import DB, collect, flatten, parse_exp_show, with_interva
 from .conftest import ROOT
 from .test_results import make_study
 
-OLD_DB = ROOT / "reports/results.duckdb"  # the committed default run (an older schema)
 TRANSFER = "finetune.variants.transfer.loss.transfer"
 
 
@@ -72,6 +71,21 @@ def _variant_db(tmp: Path, source: Path, name: str, scale: float) -> Path:
     return path
 
 
+def _older_schema_db(tmp: Path, source: Path) -> Path:
+    """The database as an older xspec wrote it: before MultiPoint's mAP columns (no
+    ``features.n_gt_source``, ``n_gt_target``, ``matches.correct_source``) and their views."""
+    path = tmp / "older.duckdb"
+    shutil.copy2(source, path)
+    con = duckdb.connect(str(path))
+    for view in ("method_features", "method_success"):
+        con.execute(f"DROP VIEW IF EXISTS {view}")
+    for table, column in (("features", "n_gt_source"), ("features", "n_gt_target"),
+                          ("matches", "correct_source")):  # fmt: skip
+        con.execute(f"ALTER TABLE {table} DROP COLUMN {column}")
+    con.close()
+    return path
+
+
 def _state(rev: str, name: str | None, params: dict, stamp: str | None = None) -> dict:
     data = {"rev": rev, "timestamp": stamp, "params": {"params.yaml": {"data": params}}}
     return {"rev": rev, "name": name, "data": data, "error": None, "experiments": None}
@@ -93,7 +107,7 @@ def sweep(tmp_path: Path, source_db: Path):
         ("exp-double", 2.0, _variant_db(tmp_path, source_db, "double", 3.0), None),
         ("exp-stale", 4.0, source_db, "0" * 32),
         ("exp-old", 8.0, None, None),
-        ("exp-schema", 0.25, OLD_DB, None),
+        ("exp-schema", 0.25, _older_schema_db(tmp_path, source_db), None),
     ):
         _git(root, "checkout", "-q", base)
         revs[name] = _commit(root, weight, db, md5)
@@ -151,7 +165,7 @@ def test_collect_every_experiment_with_params_and_reasons(
     assert "predates" in by_name["exp-old"][3]
     assert "failed" in by_name["exp-failed"][3] and "stage failed" in by_name["exp-failed"][3]
     n = _rows(source_db, "SELECT count(*) FROM registration")[0][0]
-    old = _rows(OLD_DB, "SELECT count(*) FROM registration")[0][0]
+    old = _rows(_older_schema_db(tmp_path, source_db), "SELECT count(*) FROM registration")[0][0]
     counts = dict(_rows(out, "SELECT experiment, count(*) FROM registration GROUP BY ALL"))
     assert counts == {"workspace": n, "exp-half": n, "exp-double": n, "exp-schema": old}
     lacking = dict(_rows(out, "SELECT experiment, lacking FROM experiments"))
