@@ -29,6 +29,11 @@ def _run(cmd: list[str], cwd: Path) -> str:
     return out.stdout + out.stderr
 
 
+def _query_json(project: Path, db: Path, sql: str) -> list[dict]:
+    """`xspec query --format json` on ``db``, from the project folder."""
+    return json.loads(_run(["xspec", "query", sql, "--db", str(db), "--format", "json"], project))
+
+
 def _copy_project(dest: Path) -> Path:
     """The project as a fresh clone has it (tracked and not ignored files), in a new git repo."""
     files = subprocess.run(
@@ -237,39 +242,18 @@ def test_sweep_experiments_collected_into_duckdb(project: Path, tmp_path: Path) 
     db = tmp_path / "experiments.duckdb"
     out = _run(["xspec", "experiments", "collect", "--out", str(db)], project)
     assert "3 of 3 experiments loaded" in out
-    rows = json.loads(
-        _run(
-            [
-                "xspec",
-                "query",
-                f'SELECT experiment, rev, loaded, "{key}" AS weight FROM '
-                "experiments ORDER BY experiment",
-                "--db",
-                str(db),
-                "--format",
-                "json",
-            ],
-            project,
-        )  # fmt: skip
-    )
+    rows = _query_json(
+        project, db,
+        f'SELECT experiment, rev, loaded, "{key}" AS weight FROM experiments ORDER BY experiment',
+    )  # fmt: skip
     assert [(r["experiment"], r["loaded"], r["weight"]) for r in rows] == [
         ("lt-1", True, 0.5), ("lt-2", True, 2.0), ("workspace", True, 1.0)
     ]  # fmt: skip
-    success = json.loads(
-        _run(
-            [
-                "xspec",
-                "query",
-                "SELECT experiment, method, pipeline, eps, success FROM "
-                "method_success WHERE not_run IS NULL",
-                "--db",
-                str(db),
-                "--format",
-                "json",
-            ],
-            project,
-        )  # fmt: skip
-    )
+    success = _query_json(
+        project, db,
+        "SELECT experiment, method, pipeline, eps, success FROM method_success "
+        "WHERE not_run IS NULL",
+    )  # fmt: skip
     revs = {r["experiment"]: r["rev"] for r in rows}
     for name, rev in revs.items():
         if name == "workspace":
