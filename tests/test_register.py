@@ -244,13 +244,15 @@ class TestBadInputs:
         err = self._fails(capsys, *args)
         assert "weighted pipeline" in err and "'orb'" in err
 
-    def test_weighted_pipeline_needs_equal_sizes(
-        self, checkpoint: Path, visible_pair, tmp_path: Path, capsys
+    def test_weighted_pipeline_takes_images_of_different_sizes(
+        self, checkpoint: Path, visible_pair, tmp_path: Path
     ) -> None:
         half = _write(tmp_path / "half.png", cv2.imread(str(visible_pair[1]))[:120, :160])
-        args = (visible_pair[0], half, "--method", checkpoint, "--out", tmp_path)
-        err = self._fails(capsys, *args)
-        assert str(half) in err and "same size" in err
+        out = tmp_path / "out"
+        main(["register", str(visible_pair[0]), str(half), "--method", str(checkpoint),
+              "--pipeline", "weighted", "--out", str(out)])  # fmt: skip
+        record = json.loads((out / "homography.json").read_text())
+        assert record["n_matches"] > 0 and record["ok"] in (True, False)
 
     def test_missing_checkpoint_and_unknown_method(self, visible_pair, tmp_path, capsys):
         gone = tmp_path / "gone.pt"

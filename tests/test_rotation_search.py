@@ -185,15 +185,15 @@ def test_a_success_beats_a_failure_and_a_tie_keeps_the_smaller_angle() -> None:
     np.testing.assert_array_equal(out.source.keypoints, [[SIZE[1] - 1, SIZE[0] - 1]])
 
 
-def test_pipelines_on_dense_maps_try_the_rotations_of_the_target_size() -> None:
-    """The weighted pipeline needs source and target maps of one size: 0° and 180° for a
-    non-square image, all four for a square one; the classical pipeline always tries four."""
-    for size, dense_turns in ((SIZE, [0, 2]), ((64, 64), [0, 1, 2, 3])):
+def test_pipelines_on_dense_maps_try_all_four_rotations() -> None:
+    """The weighted pipeline takes source maps of another size than the target's (a 90°-rotated
+    non-square source), so every pipeline tries all four rotations."""
+    for size in (SIZE, (64, 64)):
         image = _image(size)
         weighted, classical = _Scripted([(True, 1)] * 4), _Scripted([(True, 1)] * 4)
         pipelines = {"weighted": weighted, "classical": classical}
         register_pair(_Marker(), pipelines, image, image, rotation_search=True)
-        assert weighted.sizes == [rotated_size(size, k) for k in dense_turns]
+        assert weighted.sizes == [rotated_size(size, k) for k in QUARTER_TURNS]
         assert classical.sizes == [rotated_size(size, k) for k in QUARTER_TURNS]
 
 
@@ -264,7 +264,8 @@ def test_register_offers_rotation_search(rotated_pair, tmp_path: Path, capsys) -
 
 
 def test_register_weighted_with_rotation_search(tmp_path: Path, capsys) -> None:
-    """A checkpoint on the weighted pipeline with the search, on non-square images: 0° or 180°."""
+    """A checkpoint on the weighted pipeline with the search, on non-square images: the 90°
+    rotations register a 96 x 64 source on the 64 x 96 target."""
     import torch
 
     from xspec.model.io import save_weights
@@ -274,10 +275,10 @@ def test_register_weighted_with_rotation_search(tmp_path: Path, capsys) -> None:
     checkpoint = tmp_path / "tiny.pt"
     save_weights(checkpoint, MultiPoint(width=0.125, descriptor_dim=16))
     image = _image((64, 96))
-    a, b = _png(tmp_path / "a.png", image), _png(tmp_path / "b.png", image[::-1, ::-1])
+    a, b = _png(tmp_path / "a.png", image), _png(tmp_path / "b.png", np.rot90(image).copy())
     code = main(["register", str(a), str(b), "--method", str(checkpoint), "--pipeline",
                  "weighted", "--params", str(ROOT / "params.yaml"), "--out", str(tmp_path / "o"),
                  "--rotation-search"])  # fmt: skip
     record = json.loads((tmp_path / "o/homography.json").read_text())
-    assert record["rotation"] in (0, 180) and record["n_matches"] == (64 // 8) * (96 // 8)
+    assert record["rotation"] in (0, 90, 180, 270) and record["n_matches"] == (64 // 8) * (96 // 8)
     assert code == 0 or "failed" in capsys.readouterr().err

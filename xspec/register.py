@@ -17,12 +17,11 @@ Conventions:
   multiple of 8 by dropping at most 7 rows at the bottom and 7 columns at the right, which leaves
   pixel coordinates, and so the homography, unchanged. Every method needs at least
   ``MIN_SIZE`` x ``MIN_SIZE`` pixels (16 x 16: two cells at the network's coarsest level).
-- The weighted pipeline needs a learned method and two images of the same size after the crop.
+- The weighted pipeline needs a learned method (the two images may differ in size).
 - Rotation search (``--rotation-search``, or ``rotation_search`` of an ``evaluate.methods``
   entry): the thermal image is also registered rotated by 90°, 180° and 270° and the estimate
-  with the most inliers is kept, composed back to the unrotated thermal image (the weighted
-  pipeline tries 0° and 180° only, unless the images are square); ``homography.json`` records
-  the chosen ``rotation`` in degrees.
+  with the most inliers is kept, composed back to the unrotated thermal image;
+  ``homography.json`` records the chosen ``rotation`` in degrees.
 """
 
 from __future__ import annotations
@@ -176,8 +175,7 @@ def register_images(
 
     Args:
         thermal: (H, W) float32 in [0, 1], the source.
-        visible: (H', W') float32 in [0, 1], the target (same size as ``thermal`` for a
-            pipeline on dense maps, after the crop of learned methods).
+        visible: (H', W') float32 in [0, 1], the target.
         method: a feature method; a :class:`Learned` one gets both images cropped to
             multiples of 8.
         pipeline: a registered pipeline ("classical" for any method, "weighted" for learned
@@ -200,13 +198,6 @@ def register_images(
         check_size(image, name)
     if learned:
         thermal, visible = crop_to_cells(thermal), crop_to_cells(visible)
-    if needs_dense(pipeline) and thermal.shape != visible.shape:
-        raise UserError(
-            f"the {pipeline} pipeline needs two images of the same size: {names[0]} is "
-            f"{thermal.shape[0]}x{thermal.shape[1]}, {names[1]} is "
-            f"{visible.shape[0]}x{visible.shape[1]} (after cropping to multiples of {CELL}); "
-            "resize one or use --pipeline classical"
-        )
     out = register_pair(
         method, {pipeline: build_pipeline(pipeline, params)}, thermal, visible, rotation_search
     )

@@ -29,11 +29,10 @@ Rotation search (``evaluate.methods.<name>.rotation_search``, ``xspec register
 (``np.rot90``), every pipeline registers each rotated source onto the target, and the estimate
 with the most inliers (a successful one before a failure, the smaller angle on a tie) is kept,
 composed back to the unrotated source: ``H = H_rot R``, with R the exact integer pixel map of
-the rotation (:func:`rotation_homography`), so ACE is measured as without the search. A
-pipeline on dense maps (weighted) needs source and target maps of one size, so it tries only
-the rotations that keep the source's shape equal to the target's: 0° and 180°, and 90° and
-270° too when the images are square. The seconds include the search: ``seconds_features`` the
-features of the four rotated sources and the target, a pipeline's ``seconds`` its four (or two)
+the rotation (:func:`rotation_homography`), so ACE is measured as without the search. Every
+pipeline tries all four (the weighted pipeline takes source and target maps of different sizes).
+The seconds include the search: ``seconds_features`` the
+features of the four rotated sources and the target, a pipeline's ``seconds`` its four
 registrations. The exported source features (``source/``) are those of the rotation the
 pipelines with discrete matches chose, mapped back to the unrotated frame (``matches`` index
 them); if such pipelines chose different rotations, those features one after the other (with
@@ -61,7 +60,7 @@ from tqdm import tqdm
 from xspec.evaluation.protocol import ProtocolPair
 from xspec.geometry import transform_points_np
 from xspec.methods.base import FeatureMethod, Features
-from xspec.registration.interface import Estimate, RegistrationPipeline, needs_dense
+from xspec.registration.interface import Estimate, RegistrationPipeline
 
 FILE = "predictions.h5"
 T = TypeVar("T")
@@ -200,10 +199,8 @@ def _search(
 ) -> tuple[Estimate, int]:
     """Pipeline ``name`` on every rotated source it can take; the estimate with the most
     inliers (successes first, the first rotation on a tie) in the rotated frame, and its
-    turns. A pipeline on dense maps takes only the rotations whose size is the target's."""
+    turns."""
     turns = list(sources)
-    if len(turns) > 1 and needs_dense(name):
-        turns = [k for k in turns if k == 0 or rotated_size(source_size, k) == target_size]
     best: tuple[Estimate, int] | None = None
     for k in turns:
         est = pipeline(sources[k], target, rotated_size(source_size, k))

@@ -57,23 +57,27 @@ def extract_and_match(
     image_size: tuple[int, int],
     temperature: float = 0.01,
     window: int = 8,
+    target_size: tuple[int, int] | None = None,
 ) -> tuple[Keypoints, Matches]:
     """Soft-argmax keypoints of both images and the pseudo-target of every source keypoint.
 
     Args:
         src_out, tgt_out: network outputs {"logits": (B, 65, Hc, Wc), "descriptors":
             (B, D, Hc, Wc)}.
-        image_size: (H, W) = (8 Hc, 8 Wc).
+        image_size: (H, W) = (8 Hc, 8 Wc) of the source.
+        target_size: (H, W) of the target if it differs from the source's (a source rotated
+            by 90°); None: ``image_size``.
 
     Returns:
         source :class:`Keypoints` (B, N) and their :class:`Matches` (B, N).
     """
+    target_size = tuple(image_size) if target_size is None else tuple(target_size)
     _check_size(src_out, image_size)
-    _check_size(tgt_out, image_size)
+    _check_size(tgt_out, target_size)
     src = extract_keypoints(src_out["logits"], src_out["descriptors"], window)
     tgt = extract_keypoints(tgt_out["logits"], tgt_out["descriptors"], window)
     heatmap_t = logits_to_heatmap(tgt_out["logits"])
-    matches = soft_match(src, tgt, heatmap_t, tgt_out["descriptors"], image_size, temperature)
+    matches = soft_match(src, tgt, heatmap_t, tgt_out["descriptors"], target_size, temperature)
     return src, matches
 
 
@@ -182,10 +186,12 @@ class WeightedPipeline:
         src_out: dict[str, Tensor],
         tgt_out: dict[str, Tensor],
         image_size: tuple[int, int],
+        target_size: tuple[int, int] | None = None,
     ) -> BatchEstimate:
-        """Estimate of the (B, 3, 3) source -> target homography, without ground truth."""
+        """Estimate of the (B, 3, 3) source -> target homography, without ground truth.
+        ``image_size`` is the source's, ``target_size`` the target's if different."""
         src, matches = extract_and_match(
-            src_out, tgt_out, image_size, self.temperature, self.window
+            src_out, tgt_out, image_size, self.temperature, self.window, target_size
         )
         sample_weights = src.scores * matches.scores * matches.match_scores
         _, inliers, ransac_ok, _ = weighted_ransac_batch(

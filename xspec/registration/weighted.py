@@ -32,10 +32,12 @@ class Weighted:
         self.core = WeightedPipeline.from_params(s.temperature, s.window, s.ransac)
 
     def __call__(self, source: Features, target: Features, image_size: tuple[int, int]) -> Estimate:
-        """Dense maps of both images -> :class:`Estimate` over every soft match."""
+        """Dense maps of both images -> :class:`Estimate` over every soft match.
+        ``image_size`` is the source's; the target's is that of its dense maps."""
         if source.dense is None or target.dense is None:
             raise ValueError("the weighted pipeline needs a learned method's dense maps")
-        est = self.core(source.dense, target.dense, image_size)
+        hc, wc = target.dense["logits"].shape[-2:]
+        est = self.core(source.dense, target.dense, image_size, (8 * hc, 8 * wc))
         ok = bool(est.ok[0])
         return Estimate(
             homography=est.homography[0].double().cpu().numpy() if ok else None,
