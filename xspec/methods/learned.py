@@ -12,6 +12,7 @@ from typing import Annotated
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from pydantic import Field, NonNegativeInt, PositiveInt
 
 from xspec.errors import UserError
@@ -25,7 +26,14 @@ from xspec.methods.base import (
 from xspec.methods.registry import METHODS
 from xspec.model.fold import fold_batchnorm
 from xspec.model.io import load_model
-from xspec.model.network import CELL, logits_to_heatmap, sample_descriptors, to_channels_last
+from xspec.model.network import (
+    CELL,
+    MultiPoint,
+    logits_to_heatmap,
+    sample_descriptors,
+    to_channels_last,
+)
+from xspec.model.xfeat import XFeatBackbone
 from xspec.registry import Settings
 
 DEFAULT_THRESHOLD = 1.5e-2  # MultiPoint's heatmap detection threshold
@@ -38,6 +46,7 @@ class LearnedSettings(Settings):
     nms_radius: NonNegativeInt = 4
     max_keypoints: PositiveInt | None = None
     border: NonNegativeInt = 0
+    reliability: bool = False
     device: str = "cpu"
 
 
@@ -54,6 +63,8 @@ class Learned:
         nms_radius: non-maximum suppression radius in pixels.
         max_keypoints: keep the strongest; None keeps all.
         border: keypoints closer than this to the image border are dropped (0 keeps all).
+        reliability: score keypoints by heatmap x the network's reliability map (XFeat's
+            detection score; the xfeat architecture only) instead of the heatmap alone.
         device: torch device for the network.
         name: the method's name in results (default "learned").
         fast: run the inference copy of the network with its BatchNorms folded into the
@@ -71,6 +82,7 @@ class Learned:
         nms_radius: int = 4,
         max_keypoints: int | None = None,
         border: int = 0,
+        reliability: bool = False,
         device: str = "cpu",
         name: str = "learned",
         fast: bool = True,
@@ -80,8 +92,16 @@ class Learned:
         self.max_keypoints = check_max_keypoints(max_keypoints, "learned")
         self.device = torch.device(device)
         model = load_model(checkpoint, map_location=self.device).eval()
+        self.reliability = bool(reliability)
+        if self.reliability and not isinstance(model, XFeatBackbone):
+            raise UserError(
+                f"{name}: options.reliability needs an xfeat-architecture checkpoint, "
+                f"{checkpoint} is {model.config.get('architecture', 'multipoint')}"
+            )
         self.fast = bool(fast)
-        self.model = to_channels_last(fold_batchnorm(model)) if self.fast else model
+        if self.fast and isinstance(model, MultiPoint):
+            model = fold_batchnorm(model)
+        self.model = to_channels_last(model) if self.fast else model
         self.name = name
 
     def __call__(self, image: np.ndarray) -> Features:
@@ -101,6 +121,13 @@ class Learned:
         with torch.inference_mode():
             out = self.model(tensor)
             heatmap = logits_to_heatmap(out["logits"])[0]
+            if self.reliability:
+                heatmap = (
+                    heatmap
+                    * F.interpolate(
+                        out["reliability"].float(), size=(height, width), mode="bilinear"
+                    )[0, 0]
+                )
             points, scores = heatmap_keypoints(
                 heatmap, self.threshold, self.nms_radius, self.border, self.max_keypoints
             )

@@ -13,16 +13,19 @@ from pathlib import Path
 from typing import Any
 
 import torch
+from torch import nn
 
 from xspec.errors import UserError
 from xspec.model.network import MultiPoint
+
+ARCHITECTURES = ("multipoint", "xfeat")
 
 
 class CheckpointError(UserError, ValueError):
     """A file that is missing or is not a MultiPoint checkpoint; names the file."""
 
 
-def save_weights(path: str | Path, model: MultiPoint) -> None:
+def save_weights(path: str | Path, model: nn.Module) -> None:
     """Write {"config": model.config, "state_dict": ...} to ``path`` via a temp file + os.replace,
     so a reader never sees a half-written file."""
     save_state(path, model.config, model.state_dict())
@@ -43,8 +46,9 @@ def save_state(path: str | Path, config: Mapping[str, Any], state_dict: Mapping[
         raise
 
 
-def load_model(path: str | Path, map_location: Any = "cpu") -> MultiPoint:
-    """Rebuild the MultiPoint saved at ``path`` (weights or training checkpoint), in eval mode.
+def load_model(path: str | Path, map_location: Any = "cpu") -> nn.Module:
+    """Rebuild the network (MultiPoint or XFeat backbone) saved at ``path`` (weights or
+    training checkpoint), in eval mode.
 
     Raises:
         CheckpointError (a ValueError): the file is missing, unreadable or not a checkpoint.
@@ -77,8 +81,8 @@ def _is_training_checkpoint(path: Path) -> bool:
     return any(name.startswith(("numpy.", "builtins.")) for name in unsafe)
 
 
-def model_from_checkpoint(checkpoint: Mapping[str, Any], name: str = "checkpoint") -> MultiPoint:
-    """MultiPoint in eval mode from a loaded {"config", "state_dict" | "model"} mapping.
+def model_from_checkpoint(checkpoint: Mapping[str, Any], name: str = "checkpoint") -> nn.Module:
+    """The network in eval mode from a loaded {"config", "state_dict" | "model"} mapping.
 
     Keys of "config" other than MultiPoint's arguments are ignored; ``name`` goes in errors.
     """
@@ -91,10 +95,27 @@ def model_from_checkpoint(checkpoint: Mapping[str, Any], name: str = "checkpoint
             f"{name} is not a MultiPoint checkpoint (need a 'config' mapping and a "
             "'state_dict' or 'model' state dict)"
         )
-    kwargs = {k: config[k] for k in ("width", "descriptor_dim") if k in config}
+    architecture = config.get("architecture", "multipoint")
+    if architecture not in ARCHITECTURES:
+        raise CheckpointError(
+            f"{name}: unknown architecture {architecture!r} (known: {', '.join(ARCHITECTURES)})"
+        )
     try:
-        model = MultiPoint(**kwargs)
+        model = build_model(config, pretrained=False)
         model.load_state_dict(state)
     except (RuntimeError, ValueError, TypeError) as err:
-        raise CheckpointError(f"{name} does not match MultiPoint({kwargs}): {err}") from err
+        raise CheckpointError(
+            f"{name} does not match {architecture} {dict(config)}: {err}"
+        ) from err
     return model.eval()
+
+
+def build_model(config: Mapping[str, Any], pretrained: bool = True) -> nn.Module:
+    """A network from its ``config``: MultiPoint(width, descriptor_dim) (no "architecture" key
+    or "multipoint"), or XFeat's backbone ("xfeat"), from the packaged weights if
+    ``pretrained``."""
+    if config.get("architecture", "multipoint") == "xfeat":
+        from xspec.model.xfeat import XFeatBackbone
+
+        return XFeatBackbone(pretrained=pretrained)
+    return MultiPoint(**{k: config[k] for k in ("width", "descriptor_dim") if k in config})

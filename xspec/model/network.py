@@ -130,6 +130,18 @@ def check_image_shape(image: Tensor) -> None:
         )
 
 
+def train_mode(model: nn.Module, freeze_batchnorm: bool = False) -> nn.Module:
+    """``model.train()``; with ``freeze_batchnorm`` every BatchNorm stays in eval mode, so it
+    normalises with its running statistics (a pretrained network's) and leaves them as they
+    are, while the weights still train. In place; returns the model."""
+    model.train()
+    if freeze_batchnorm:
+        for module in model.modules():
+            if isinstance(module, nn.modules.batchnorm._BatchNorm):
+                module.eval()
+    return model
+
+
 def to_channels_last(model: nn.Module) -> nn.Module:
     """The model with its weights in channels-last memory format (in place; returns it)."""
     return model.to(memory_format=torch.channels_last)

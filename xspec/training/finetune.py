@@ -18,7 +18,6 @@ from torch import Tensor, nn
 from xspec.data.split import Split
 from xspec.geometry import mean_corner_error
 from xspec.model.io import load_model
-from xspec.model.network import MultiPoint
 from xspec.params import Params
 from xspec.registration.pipelines import DifferentiablePipeline, WeightedPipeline
 from xspec.training.device import Batch
@@ -42,7 +41,9 @@ class FinetuneLoss:
     def __init__(self, params: Params, variant: str) -> None:
         self.variant = params.finetune.variants[variant]
         self.weights = self.variant.loss
-        self.direct = DirectLosses(params, self.variant.weighted_detector)
+        self.direct = DirectLosses(
+            params, self.variant.weighted_detector, self.variant.descriptor_loss
+        )
         p = params.finetune.pipeline
         self.pipeline = DifferentiablePipeline.from_params(p)
         self.welsch = params.loss.welsch
@@ -111,10 +112,11 @@ def finetune(
     checkpoint: Path,
     live_dir: Path,
     best: Path,
-) -> tuple[MultiPoint, FitResult]:
+) -> tuple[nn.Module, FitResult]:
     """Fine-tune one variant from its pretrained network; the best epoch's weights go to
     ``best`` (by validation registration success, the pretrained network included)."""
-    cfg = params.finetune.train
+    cfg = params.finetune.variants[variant].train.apply(params.finetune.train)
+    augment = params.finetune.variants[variant].augment.apply(params.augment)
     torch.manual_seed(cfg.seed)
     model = load_model(init).train()
     validation = ValidationRegistration(params)
@@ -122,9 +124,10 @@ def finetune(
         "stage": f"finetune@{variant}",
         "init": str(init),
         "init_bytes": init.stat().st_size,
-        "augment": params.augment.model_dump(),
+        "augment": augment.model_dump(),
         "loss": params.loss.model_dump(),
-        "finetune": params.finetune.model_dump(exclude={"variants"}),
+        "finetune": params.finetune.model_dump(exclude={"variants", "train"}),
+        "train": cfg.model_dump(),
         "variant": params.finetune.variants[variant].model_dump(),
         "train_keys": split.train.keys,
         "val_keys": split.val.keys,
@@ -132,8 +135,8 @@ def finetune(
     result = fit(
         model,
         FinetuneLoss(params, variant),
-        training_pairs(split.train, params.augment, cfg.seed),
-        training_pairs(split.val, params.augment, cfg.seed + 1),
+        training_pairs(split.train, augment, cfg.seed),
+        training_pairs(split.val, augment, cfg.seed + 1),
         cfg,
         Run(run_config, checkpoint, live_dir, best),
         Validation(validation, validation.summarise, Monitor("val/success", "max")),

@@ -22,11 +22,12 @@ from typing import Any
 
 import torch
 import torch.distributed as dist
+from torch import nn
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
 from xspec.model.io import save_state
-from xspec.model.network import MultiPoint
+from xspec.model.network import train_mode
 from xspec.params import TrainParams
 from xspec.training.checkpoint import TrainState, fingerprint, save_checkpoint, try_resume
 from xspec.training.device import autocast, resolve_device, to_device
@@ -72,7 +73,7 @@ class FitResult:
 
 
 def fit(
-    model: MultiPoint,
+    model: nn.Module,
     loss_fn: LossFn,
     train_set: Dataset,
     val_set: Dataset,
@@ -142,7 +143,7 @@ def fit(
         epoch = state.epoch
         sampler.set_epoch(epoch)
         train_set.set_epoch(epoch)
-        train_model.train()
+        train_mode(train_model, params.freeze_batchnorm)
         bar = tqdm(
             loader, desc=f"epoch {epoch + 1}/{params.epochs}", unit="batch", disable=not ddp.main
         )

@@ -110,6 +110,45 @@ def descriptor_loss(
     return (loss * mask).sum() / mask.sum().clamp(min=1.0)
 
 
+def dual_softmax_loss(
+    source: Tensor,
+    target: Tensor,
+    homography: Tensor,
+    source_valid: Tensor,
+    target_valid: Tensor,
+    temperature: float = 0.1,
+    threshold: float = 4.0,
+) -> Tensor:
+    """Matching cross-entropy in both directions (XFeat's and LoFTR's dual-softmax objective).
+
+    With S_ij = d_i.d_j / temperature over the valid cells, each source cell with a
+    correspondence (s_ij of :func:`descriptor_correspondence`) scores -log sum_{j: s_ij}
+    softmax_j(S_i.)_j, each such target cell the same over the sources; the two means are
+    added. Unlike the hinge loss, every other cell of the image is a competitor.
+
+    Args:
+        source, target: (B, D, Hc, Wc) unit descriptors.
+        homography: (B, 3, 3) source -> target pixels.
+        source_valid, target_valid: (B, Hc, Wc) bool.
+    Returns:
+        () the loss; 0 if no cell has a correspondence.
+    """
+    hc, wc = source.shape[-2:]
+    vs, vt = source_valid.flatten(1), target_valid.flatten(1)  # (B, N)
+    positive = descriptor_correspondence(homography, (hc, wc), threshold)
+    positive = positive & vs[:, :, None] & vt[:, None, :]
+    sim = source.float().flatten(2).transpose(1, 2) @ target.float().flatten(2) / temperature
+    floor = torch.finfo(sim.dtype).min
+    rows = sim.masked_fill(~vt[:, None, :], floor).log_softmax(dim=2)
+    cols = sim.masked_fill(~vs[:, :, None], floor).log_softmax(dim=1)
+    losses = []
+    for log_p, dim in ((rows, 2), (cols, 1)):
+        matched = log_p.masked_fill(~positive, floor).logsumexp(dim=dim)  # (B, N)
+        has = positive.any(dim=dim)
+        losses.append(-(matched * has).sum() / has.sum().clamp(min=1))
+    return losses[0] + losses[1]
+
+
 # Task-based losses (fine-tuning). Homographies map source to target pixels; they are compared
 # in coordinates normalised to [-1, 1] (xspec.geometry: x_n = (2x + 1) / W - 1, the image's outer
 # corners at (+-1, +-1)), scaled so that H_n[2, 2] = 1, so the losses do not depend on the scale

@@ -10,6 +10,7 @@ from torch import Tensor, nn
 from xspec.data.dataset import TrainingPairs
 from xspec.data.split import Split, Subset
 from xspec.evaluation.metrics import label_recall
+from xspec.model.io import build_model
 from xspec.model.network import MultiPoint, init_detector_prior, logits_to_heatmap
 from xspec.params import AugmentParams, Params
 from xspec.training.device import Batch
@@ -17,6 +18,7 @@ from xspec.training.loop import FitResult, Run, fit
 from xspec.training.losses import (
     descriptor_loss,
     detector_loss,
+    dual_softmax_loss,
     keypoint_class_weights,
     valid_cells,
 )
@@ -48,12 +50,15 @@ def forward_pair(model: nn.Module, batch: Batch) -> dict[str, Tensor]:
 class DirectLosses:
     """MultiPoint's detector and descriptor losses on a forward pass of a training pair."""
 
-    def __init__(self, params: Params, weighted_detector: bool) -> None:
+    def __init__(
+        self, params: Params, weighted_detector: bool, descriptor_loss: str = "hinge"
+    ) -> None:
         weights = params.loss.detector_weights
         self.class_weights = (
             keypoint_class_weights(weights.keypoint, weights.dustbin) if weighted_detector else None
         )
         self.desc = params.loss.descriptor
+        self.descriptor_loss = descriptor_loss
 
     def __call__(self, out: dict[str, Tensor], batch: Batch) -> tuple[Tensor, Tensor]:
         """(detector, descriptor) losses of :func:`forward_pair`'s output."""
@@ -65,17 +70,30 @@ class DirectLosses:
             torch.cat([valid_s, valid_t]),
             self.class_weights,
         )
-        desc = descriptor_loss(
-            out["desc_s"],
-            out["desc_t"],
-            batch["homography"].float(),
-            valid_s,
-            valid_t,
-            self.desc.lambda_p,
-            self.desc.margin_p,
-            self.desc.margin_n,
-            self.desc.threshold,
-        )
+        homography = batch["homography"].float()
+        d = self.desc
+        if self.descriptor_loss == "dual_softmax":
+            desc = dual_softmax_loss(
+                out["desc_s"],
+                out["desc_t"],
+                homography,
+                valid_s,
+                valid_t,
+                d.temperature,
+                d.threshold,
+            )
+        else:
+            desc = descriptor_loss(
+                out["desc_s"],
+                out["desc_t"],
+                homography,
+                valid_s,
+                valid_t,
+                d.lambda_p,
+                d.margin_p,
+                d.margin_n,
+                d.threshold,
+            )
         return det, desc
 
 
@@ -84,7 +102,9 @@ class PretrainLoss:
 
     def __init__(self, params: Params, variant: str) -> None:
         self.variant = params.pretrain.variants[variant]
-        self.direct = DirectLosses(params, self.variant.weighted_detector)
+        self.direct = DirectLosses(
+            params, self.variant.weighted_detector, self.variant.descriptor_loss
+        )
 
     def __call__(self, model: nn.Module, batch: Batch) -> dict[str, Tensor]:
         det, desc = self.direct(forward_pair(model, batch), batch)
@@ -100,21 +120,33 @@ def detection_metrics(model: nn.Module, batch: Batch) -> dict[str, float]:
     }
 
 
-def pretrain(
-    params: Params, variant: str, split: Split, checkpoint: Path, live_dir: Path
-) -> tuple[MultiPoint, FitResult]:
-    """Train one pretraining variant from scratch (or resume it) and return the network."""
-    cfg = params.pretrain.train
-    torch.manual_seed(cfg.seed)
+def initial_network(params: Params, variant: str) -> nn.Module:
+    """The network a pretraining variant starts from: MultiPoint from scratch (its detector
+    prior set), or XFeat's network from the packaged weights."""
+    if params.pretrain.variants[variant].architecture == "xfeat":
+        return build_model({"architecture": "xfeat"}, pretrained=True)
     model = MultiPoint(params.model.width, params.model.descriptor_dim)
     if params.pretrain.detector_prior is not None:
         init_detector_prior(model, params.pretrain.detector_prior)
+    return model
+
+
+def pretrain(
+    params: Params, variant: str, split: Split, checkpoint: Path, live_dir: Path
+) -> tuple[nn.Module, FitResult]:
+    """Train one pretraining variant (or resume it) and return the network."""
+    cfg = params.pretrain.variants[variant].train.apply(params.pretrain.train)
+    augment = params.pretrain.variants[variant].augment.apply(params.augment)
+    torch.manual_seed(cfg.seed)
+    model = initial_network(params, variant)
+    architecture = params.pretrain.variants[variant].architecture
     run_config = {
         "stage": f"pretrain@{variant}",
-        "model": params.model.model_dump(),
-        "augment": params.augment.model_dump(),
+        "model": params.model.model_dump() if architecture == "multipoint" else architecture,
+        "augment": augment.model_dump(),
         "loss": params.loss.model_dump(),
-        "pretrain": params.pretrain.model_dump(exclude={"variants"}),
+        "pretrain": params.pretrain.model_dump(exclude={"variants", "train"}),
+        "train": cfg.model_dump(),
         "variant": params.pretrain.variants[variant].model_dump(),
         "train_keys": split.train.keys,
         "val_keys": split.val.keys,
@@ -122,8 +154,8 @@ def pretrain(
     result = fit(
         model,
         PretrainLoss(params, variant),
-        training_pairs(split.train, params.augment, cfg.seed),
-        training_pairs(split.val, params.augment, cfg.seed + 1),
+        training_pairs(split.train, augment, cfg.seed),
+        training_pairs(split.val, augment, cfg.seed + 1),
         cfg,
         Run(run_config, checkpoint, live_dir),
         Validation(metrics=detection_metrics),

@@ -14,6 +14,7 @@ import torch
 from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset
 
+from xspec.model.network import train_mode
 from xspec.params import TrainParams
 from xspec.training.device import Batch, autocast, to_device
 from xspec.training.early_stopping import Monitor
@@ -73,7 +74,7 @@ def validate(
             else:
                 sums[k] = sums.get(k, 0.0) + float(v)
         batches += 1
-    model.train()
+    train_mode(model, params.freeze_batchnorm)
     result = {f"val/{k}": v / max(batches, 1) for k, v in sums.items()}
     gathered = {k: torch.cat(v) for k, v in per_pair.items()}
     if gathered:
