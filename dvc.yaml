@@ -68,6 +68,7 @@ stages:
         - xspec/model/__init__.py
         - xspec/model/io.py
         - xspec/model/network.py
+        - xspec/model/xfeat.py
         - xspec/params.py
         - xspec/training/__init__.py
         - xspec/training/checkpoint.py
@@ -127,6 +128,7 @@ stages:
         - xspec/model/__init__.py
         - xspec/model/io.py
         - xspec/model/network.py
+        - xspec/model/xfeat.py
         - xspec/params.py
         - xspec/registration/__init__.py
         - xspec/registration/estimate.py
@@ -190,6 +192,7 @@ stages:
         - xspec/model/fold.py
         - xspec/model/io.py
         - xspec/model/network.py
+        - xspec/model/xfeat.py
         - xspec/params.py
         - xspec/registration
         - xspec/registry.py
@@ -236,6 +239,7 @@ stages:
       - xspec/model/fold.py
       - xspec/model/io.py
       - xspec/model/network.py
+      - xspec/model/xfeat.py
       - xspec/params.py
       - xspec/registration
       - xspec/registry.py
@@ -282,6 +286,7 @@ stages:
       - xspec/model/fold.py
       - xspec/model/io.py
       - xspec/model/network.py
+      - xspec/model/xfeat.py
       - xspec/params.py
       - xspec/registration
       - xspec/registry.py

@@ -34,7 +34,9 @@ class TestCommittedFiles:
             assert not plain.rotation_search and searched.rotation_search
             fields = ("kind", "source", "pipelines", "options")
             assert [getattr(plain, f) for f in fields] == [getattr(searched, f) for f in fields]
-        assert not any(m.rotation_search for m in methods.values() if m.kind == "learned")
+        # Among learned methods, the XFeat backbone's search; the MultiPoint ones do not.
+        searched = {n for n, m in methods.items() if m.kind == "learned" and m.rotation_search}
+        assert searched and all(n.startswith("xfeat_") for n in searched)
 
     def test_tiny_has_every_section_of_the_default(self) -> None:
         default = read_yaml(ROOT / "params.yaml")

@@ -455,6 +455,33 @@ class TestSql:
         assert head[("transfer", "classical")]["median_ace"] == pytest.approx(4.75)
         assert ("superpoint", "classical") not in head
 
+    def test_ablation_groups_follow_params(self, study: Study, tmp_path: Path) -> None:
+        """Table IV's groups come from finetune.variants: one per init with a task-loss
+        variant, its reference the first variant without one, in params order."""
+        raw = tiny_params()
+        variants = raw["finetune"]["variants"]
+        raw["pretrain"]["variants"]["xf"] = {"architecture": "xfeat", "weighted_detector": True}
+        variants["xf_base"] = {"init": "xf", "loss": {"descriptor": 1.0}}
+        variants["xf_transfer"] = {"init": "xf", "loss": {"transfer": 1.0}}
+        for name in ("xf_base", "xf_transfer"):
+            raw["evaluate"]["methods"][name] = {
+                "kind": "learned", "source": f"models/finetune/{name}.pt", "pipelines": ["weighted"]
+            }  # fmt: skip
+        params = validate_params(raw)
+        db = tmp_path / "r.duckdb"
+        build_database(db, study.dirs, params, "a", VIEWS)
+        rows = fetch(db, "SELECT init, method, task_loss, reference, weighted FROM ablation "
+                         "ORDER BY group_position, variant_position")  # fmt: skip
+        inits = [r[0] for r in rows]
+        assert inits == sorted(inits, key=inits.index)  # each group in one block
+        xf = [r for r in rows if r[0] == "xf"]
+        assert xf == [("xf", "xf_base", False, "xf_base", False),
+                      ("xf", "xf_transfer", True, "xf_base", False)]  # fmt: skip
+        assert "multipoint" not in inits  # no task-loss variant: not an ablation
+        comparisons = records(db, "paired_comparisons.sql")
+        pairs = [(c["pipeline"], c["method"], c["reference"]) for c in comparisons]
+        assert ("weighted", "xf_transfer", "xf_base") in pairs
+
     def test_table3_threshold_sweep(self, study: Study, tmp_path: Path) -> None:
         """The learned methods on multipoint's checkpoint, by decreasing threshold."""
         dirs = {}

@@ -1,11 +1,10 @@
--- Table IV: the task-loss ablation on the weighted pipeline: the variants fine-tuned from
--- MultiPoint-W (base = MultiPoint-W's losses, transfer = ours, and the corner / Frobenius
--- substitutions and additions), in params order. Success from the view method_success, as in
--- table1_success.sql.
--- Columns: method, pipeline, eps, pairs, successes, success, not_run.
-SELECT method, pipeline, eps, pairs, successes, success, not_run
-FROM method_success
-WHERE pipeline = 'weighted'
-    AND method IN ('base', 'transfer', 'corner', 'frobenius', 'transfer_corner',
-                   'transfer_frobenius')
-ORDER BY position, eps
+-- Table IV: the task-loss ablation on the weighted pipeline, one group per pretrained network
+-- the variants start from (the view `ablation`: MultiPoint-W's variants as in the paper, and the
+-- XFeat backbone's), its reference (no task loss) first, then params order. Success from the
+-- view method_success, as in table1_success.sql.
+-- Columns: init, method, pipeline, eps, pairs, successes, success, not_run.
+SELECT a.init, s.method, s.pipeline, s.eps, s.pairs, s.successes, s.success, s.not_run
+FROM method_success s
+JOIN ablation a USING (method)
+WHERE s.pipeline = 'weighted' AND a.weighted
+ORDER BY a.group_position, a.task_loss, a.variant_position, s.eps

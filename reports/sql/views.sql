@@ -68,3 +68,29 @@ FROM targets t
 CROSS JOIN eps e
 LEFT JOIN registration r ON r.method = t.method AND r.pipeline = t.pipeline
 GROUP BY t.pipeline, t.method, t.kind, t.position, e.eps, t.not_run;
+
+-- Table IV's ablations: every fine-tuning variant (table `variants`, params order), grouped by the
+-- pretrained network it starts from (`init`: multipoint_w for the paper's, xfeat_thermal for the
+-- XFeat backbone's). `position` is the evaluate.methods position of the learned method of the
+-- variant's name (the study's convention for models/finetune/<variant>.pt), NULL if there is
+-- none; `weighted` whether that method has the weighted pipeline. `reference` is the group's
+-- first variant without a task loss (lambda_C = lambda_F = lambda_T = 0), `task_loss` whether
+-- the variant has one. Only groups with a task-loss variant are kept (MultiPoint's own
+-- fine-tuning is Table I's row, not an ablation).
+CREATE VIEW ablation AS
+WITH grouped AS (
+    SELECT v.init, v.variant AS method, v.position AS variant_position, m.position,
+        coalesce(list_contains(m.pipelines, 'weighted'), false) AS weighted,
+        v.corner + v.frobenius + v.transfer > 0 AS task_loss
+    FROM variants v
+    LEFT JOIN methods m ON m.method = v.variant AND m.kind = 'learned'
+),
+refs AS (
+    SELECT init, arg_min(method, variant_position) AS reference FROM grouped
+    WHERE NOT task_loss GROUP BY init
+)
+SELECT g.init, g.method, g.variant_position, g.position, g.weighted, g.task_loss, r.reference,
+    min(g.variant_position) OVER (PARTITION BY g.init) AS group_position
+FROM grouped g
+LEFT JOIN refs r USING (init)
+WHERE g.init IN (SELECT init FROM grouped WHERE task_loss);

@@ -22,6 +22,9 @@ Tables (one row per ...):
   place in params), ``kind, source``, ``pipelines`` (VARCHAR[]), ``options`` (JSON),
   ``threshold`` (DOUBLE, the learned detector's heatmap threshold, NULL for a baseline),
   ``not_run`` (VARCHAR reason, NULL when the method ran).
+- ``variants``: fine-tuning variant of ``finetune.variants``. ``variant``, ``position`` (its
+  place in params), ``init`` (the pretraining variant it starts from), ``corner, frobenius,
+  transfer, descriptor, detector`` (DOUBLE, its loss weights lambda).
 Views (their one definition is ``reports/sql/views.sql``, created by :func:`build_database`):
 
 - ``method_features`` (a view): one row per method with classical features: ``pairs``,
@@ -81,6 +84,10 @@ CREATE TABLE runs (run VARCHAR PRIMARY KEY, created TIMESTAMP, git_rev VARCHAR, 
 CREATE TABLE methods (
     method VARCHAR PRIMARY KEY, position INTEGER, kind VARCHAR, source VARCHAR,
     pipelines VARCHAR[], options JSON, threshold DOUBLE, not_run VARCHAR
+);
+CREATE TABLE variants (
+    variant VARCHAR PRIMARY KEY, position INTEGER, init VARCHAR, corner DOUBLE,
+    frobenius DOUBLE, transfer DOUBLE, descriptor DOUBLE, detector DOUBLE
 );
 CREATE TABLE registration (
     method VARCHAR NOT NULL, pipeline VARCHAR NOT NULL, pair VARCHAR NOT NULL, flight VARCHAR,
@@ -319,13 +326,19 @@ def _fill(
         ],
     )
     _insert_methods(con, params, list(result_dirs), not_run)
+    for position, (name, v) in enumerate(params.finetune.variants.items()):
+        w = v.loss
+        con.execute(
+            "INSERT INTO variants VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+            [name, position, v.init, w.corner, w.frobenius, w.transfer, w.descriptor, w.detector],
+        )
     for method, folder in result_dirs.items():
         n = {t: _load_csv(con, t, Path(folder) / f, method) for t, (f, _) in CSV_FILES.items()}
         if not_run[method] is not None and any(n.values()):
             raise ResultsError(
                 f"{folder}: {method} is marked not run ({not_run[method]}) but has result rows"
             )
-    tables = ("registration", "features", "matches", "methods", "runs")
+    tables = ("registration", "features", "matches", "methods", "variants", "runs")
     return {t: con.execute(f"SELECT count(*) FROM {t}").fetchone()[0] for t in tables}
 
 

@@ -197,19 +197,22 @@ def table3(records: Sequence[dict[str, Any]], paper: Paper) -> str:
 
 
 def table4(records: Sequence[dict[str, Any]], paper: Paper) -> str:
-    """Table IV: the loss ablation on the weighted pipeline, our row then the paper's."""
+    """Table IV: the loss ablation on the weighted pipeline, one group per pretrained network
+    (``init``), our row then the paper's (the paper's rows are MultiPoint-W's variants)."""
     eps, rows = _success_rows(records)
     paper_rows = {p["method"]: p for p in paper.tables["table4"]}
-    header = ["losses", "numbers", "pairs", *(f"ACE < {e:g} px" for e in eps)]
+    header = ["from", "losses", "numbers", "pairs", *(f"ACE < {e:g} px" for e in eps)]
     out: list[list[str]] = []
     for (_, method), row in rows.items():
         pairs = str(row["pairs"]) if row["not_run"] is None else NOT_RUN
-        out.append([f"`{method}`", OURS, pairs, *(row["cells"][e] for e in eps)])
-        if method in paper_rows:
+        init = f"`{row['init']}`"
+        out.append([init, f"`{method}`", OURS, pairs, *(row["cells"][e] for e in eps)])
+        if method in paper_rows and row["init"] == "multipoint_w":
             p = paper_rows[method]
             out.append(
-                [p["label"], paper.label, str(paper.test_pairs), *_paper_success(p, paper, eps)]
-            )
+                [init, p["label"], paper.label, str(paper.test_pairs),
+                 *_paper_success(p, paper, eps)]
+            )  # fmt: skip
     return markdown_table(header, out)
 
 
@@ -291,8 +294,12 @@ def _paired_notes(comparisons: Sequence[dict[str, Any]]) -> str:
         f"equal success rates at the {1 - LEVEL:.0%} level. Each interval holds for its own "
         "comparison (no adjustment for the number of comparisons).\n"
         "- Comparisons (`reports/sql/paired_comparisons.sql`): each learned method (and "
-        "SuperPoint) minus `sift` on the classical pipeline; each Table IV variant minus `base` "
-        "(MultiPoint-W's losses) on the weighted pipeline."
+        "SuperPoint) minus `sift` on the classical pipeline; each Table IV variant minus its "
+        "group's variant without a task loss (`base`, `xfeat_base`) on the weighted pipeline; "
+        "the networks trained from XFeat's (`xfeat_*`) minus XFeat's packaged network through "
+        "the same extraction and pipelines (`xfeat_net`) and, on the classical pipeline, minus "
+        "`xfeat_rot` and `sift_rot` (rotation search on for all); `xfeat` − `sift` and "
+        "`xfeat_rot` − `sift_rot`."
     )
 
 
