@@ -185,12 +185,12 @@ evaluate:
     transfer_corner: {kind: learned, source: models/finetune/transfer_corner.pt, pipelines: [weighted]}
     transfer_frobenius: {kind: learned, source: models/finetune/transfer_frobenius.pt, pipelines: [weighted]}
     # The XFeat backbone (pretrain.variants.xfeat_*, finetune.variants.xfeat_*), each with rotation
-    # search; the classical pipeline takes XFeat's own kind of detections: the top 4096 5x5-NMS
-    # peaks of heatmap x reliability. xfeat_net: XFeat's packaged
+    # search; the classical pipeline (xfeat_net and xfeat_transfer only, for the study's time)
+    # takes XFeat's own kind of detections: the top 4096 5x5-NMS peaks of heatmap x reliability. xfeat_net: XFeat's packaged
     # network, untrained, through the same extraction and pipelines: the reference of the rest.
     xfeat_net: {kind: learned, source: models/pretrain/xfeat_packaged.pt, pipelines: [classical, weighted], rotation_search: true, options: {threshold: 0.0, nms_radius: 2, max_keypoints: 4096, reliability: true}}
-    xfeat_thermal: {kind: learned, source: models/pretrain/xfeat_thermal.pt, pipelines: [classical, weighted], rotation_search: true, options: {threshold: 0.0, nms_radius: 2, max_keypoints: 4096, reliability: true}}
-    xfeat_base: {kind: learned, source: models/finetune/xfeat_base.pt, pipelines: [classical, weighted], rotation_search: true, options: {threshold: 0.0, nms_radius: 2, max_keypoints: 4096, reliability: true}}
+    xfeat_thermal: {kind: learned, source: models/pretrain/xfeat_thermal.pt, pipelines: [weighted], rotation_search: true}
+    xfeat_base: {kind: learned, source: models/finetune/xfeat_base.pt, pipelines: [weighted], rotation_search: true}
     xfeat_transfer: {kind: learned, source: models/finetune/xfeat_transfer.pt, pipelines: [classical, weighted], rotation_search: true, options: {threshold: 0.0, nms_radius: 2, max_keypoints: 4096, reliability: true}}
     xfeat_corner: {kind: learned, source: models/finetune/xfeat_corner.pt, pipelines: [weighted], rotation_search: true}
     xfeat_frobenius: {kind: learned, source: models/finetune/xfeat_frobenius.pt, pipelines: [weighted], rotation_search: true}

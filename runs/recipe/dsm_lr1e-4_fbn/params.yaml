@@ -1,0 +1,22 @@
+name: dsm_lr1e-4_fbn
+params: params.yaml
+split: data/split.json
+steps: 300
+eval_every: 50
+batch: 8
+lr: 0.0001
+freeze_bn: true
+train: all
+desc: dual_softmax
+desc_weight: 1.0
+temperature: 0.1
+det: 1.0
+weighted_detector: false
+transfer: 0.0
+rotation:
+no_photometric: false
+top_k: 1024
+reliability: false
+rotation_search: false
+val_pairs: 32
+seed: 0

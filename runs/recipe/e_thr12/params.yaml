@@ -1,0 +1,26 @@
+name: e_thr12
+params: params.yaml
+split: data/split.json
+steps: 0
+eval_every: 100
+batch: 8
+lr: 0.0001
+freeze_bn: false
+train: all
+desc: dual_softmax
+desc_weight: 1.0
+temperature: 0.1
+det: 1.0
+weighted_detector: false
+transfer: 0.0
+rotation:
+no_photometric: false
+top_k: 1024
+reliability: false
+threshold: 0.0
+nms_radius: 4
+ransac_threshold: 12.0
+rotation_search: true
+val_pairs: 32
+seed: 0
+init: runs/recipe/dsm_rot45_lr3e-4/model.pt
