@@ -197,5 +197,20 @@ evaluate:
     multipoint_t5e_3: {kind: learned, source: models/finetune/multipoint.pt, pipelines: [classical], options: {threshold: 0.005}}
     multipoint_t1_5e_3: {kind: learned, source: models/finetune/multipoint.pt, pipelines: [classical], options: {threshold: 0.0015}}
 
+# A second, held-out test set (stages second_test and second_test_score): rendered once by the
+# synthetic renderer with its own seed and flights (other hours and haze than synthesize's), at
+# synthesize.height x synthesize.width, and evaluated with the same protocol as the first
+# (evaluate's seed, homographies, pipelines, thresholds and max_pairs) for `methods`, each a
+# name of evaluate.methods. It is reported beside Table I and used for no choice. With
+# data.source: multipoint (the real data) it is still rendered synthetic. A learned method's
+# checkpoint (its `source`) must be a dependency of the second_test stage in dvc.yaml
+# (tests/test_dvc_deps.py checks it).
+second_test:
+  seed: 1                   # synthesize.seed is 0
+  flights:
+    - {name: s01_earlymorning, hour: 7.0, split: test, pairs: 24, haze: 0.25}
+    - {name: s02_lateafternoon, hour: 16.5, split: test, pairs: 24, haze: 0.05}
+  methods: [sift, sift_rot, xfeat, xfeat_rot]
+
 report:
   match_methods: [sift, xfeat_rot, xfeat_transfer]   # reports/figures/matches.png: one row per method (classical)

@@ -90,5 +90,12 @@ evaluate:
     multipoint_t5e_3: {kind: learned, source: models/finetune/multipoint.pt, pipelines: [classical], options: {threshold: 0.005}}
     multipoint_t1_5e_3: {kind: learned, source: models/finetune/multipoint.pt, pipelines: [classical], options: {threshold: 0.0015}}
 
+second_test:
+  seed: 4
+  flights:
+    - {name: s01_dawn, hour: 6.5, split: test, pairs: 1, haze: 0.3}
+    - {name: s02_dusk, hour: 18.5, split: test, pairs: 1, haze: 0.05}
+  methods: [sift, superpoint]
+
 report:
   match_methods: [sift, transfer]   # reports/figures/matches.png: one row per method (classical)

@@ -197,6 +197,7 @@ def test_a_method_and_a_pipeline_added_in_one_file_each(setup, tmp_path: Path) -
                  "pipelines": ["identity", "classical"], "options": {"step": 8}},
     }  # fmt: skip
     raw["report"] = {"match_methods": ["grid"]}
+    raw["second_test"]["methods"] = ["grid"]
     spec = validate_params(raw).evaluate.methods["grid"]
     method = get_method(spec.kind, **spec.options)
     path = _predict(setup, method, spec.pipelines, tmp_path, "grid")

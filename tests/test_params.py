@@ -60,6 +60,59 @@ class TestErrors:
         msg = self._error(tmp_path, raw)
         assert "report.match_methods" in msg and "['surf'] not in evaluate.methods" in msg
 
+    def test_second_test_flight_must_be_a_test_flight(self, tmp_path: Path, raw: dict) -> None:
+        raw["second_test"]["flights"][1]["split"] = "train"
+        msg = self._error(tmp_path, raw)
+        assert "second_test.flights[1].split = 'train'" in msg and "held out" in msg, msg
+        raw["second_test"]["flights"][1]["split"] = "val"
+        assert "second_test.flights[1].split = 'val'" in self._error(tmp_path, raw)
+
+    def test_second_test_flights_have_the_synthesize_schema(
+        self, tmp_path: Path, raw: dict
+    ) -> None:
+        raw["second_test"]["flights"][0]["hazy"] = 0.3
+        assert "second_test.flights[0].hazy: unknown key" in self._error(tmp_path, raw)
+        del raw["second_test"]["flights"][0]["hazy"]
+        raw["second_test"]["flights"][0]["hour"] = 25.0
+        assert "second_test.flights[0].hour = 25.0" in self._error(tmp_path, raw)
+        raw["second_test"]["flights"][0]["hour"] = 7.0
+        raw["second_test"]["flights"][0]["haze"] = float("nan")
+        assert "second_test.flights[0].haze" in self._error(tmp_path, raw)
+        raw["second_test"]["flights"][0]["haze"] = 0.2
+        raw["second_test"]["flights"][1]["name"] = raw["second_test"]["flights"][0]["name"]
+        msg = self._error(tmp_path, raw)
+        assert "second_test" in msg and "names must be unique" in msg, msg
+
+    def test_second_test_methods_must_be_evaluated(self, tmp_path: Path, raw: dict) -> None:
+        raw["second_test"]["methods"] = ["sift", "surf", "xfeat"]
+        msg = self._error(tmp_path, raw)
+        assert "second_test.methods = ['sift', 'surf', 'xfeat']" in msg, msg
+        assert "['surf'] not in evaluate.methods" in msg
+        raw["second_test"]["methods"] = []
+        assert "second_test.methods" in self._error(tmp_path, raw)
+        raw["second_test"]["methods"] = ["sift", "sift"]
+        assert "methods: names must be unique, repeated: ['sift']" in self._error(tmp_path, raw)
+
+    def test_second_test_section(self, tmp_path: Path, raw: dict) -> None:
+        raw["second_test"]["seeds"] = 2
+        assert "second_test.seeds: unknown key" in self._error(tmp_path, raw)
+        del raw["second_test"]["seeds"]
+        raw["second_test"]["seed"] = -1
+        assert "second_test.seed = -1" in self._error(tmp_path, raw)
+        del raw["second_test"]["seed"]
+        assert load_params(_write(tmp_path, raw)).second_test.seed == 1  # the default
+        del raw["second_test"]
+        assert "second_test: required key is missing" in self._error(tmp_path, raw)
+
+    def test_second_test_rendered_at_the_synthesized_size(self, tmp_path: Path, raw: dict) -> None:
+        """With real data the second test set is still rendered, at synthesize's size."""
+        raw["data"] = {"source": "multipoint", "train_images": "a.h5", "train_labels": "b.h5",
+                       "test_images": "c.h5", "test_labels": None}  # fmt: skip
+        raw["synthesize"]["height"], raw["synthesize"]["width"] = 520, 640
+        raw["evaluate"]["weighted"]["window"] = 16  # divides the real 512 x 640 images
+        msg = self._error(tmp_path, raw)
+        assert "evaluate.weighted.window = 16 must divide the 520 x 640 images of the second" in msg
+
     def test_method_option_unknown_or_mistyped(self, tmp_path: Path, raw: dict) -> None:
         raw["evaluate"]["methods"]["sift"]["options"] = {"nfeature": 10}
         assert "sift: bad options ['nfeature']" in self._error(tmp_path, raw)

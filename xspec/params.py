@@ -13,7 +13,14 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, TypeVar
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from xspec.errors import UserError
 
@@ -107,6 +114,38 @@ class SynthesizeParams(Section):
                 f"height x width = {self.height} x {self.width}: both must be multiples of 8 "
                 "(the network works on 8x8 cells)"
             )
+        return self
+
+
+class SecondTestFlight(FlightParams):
+    """A flight of the second test set: held out, so its ``split`` must be ``test``."""
+
+    @field_validator("split")
+    @classmethod
+    def _held_out(cls, split: str) -> str:
+        if split != "test":
+            raise ValueError("the second test set is held out: every flight's split must be 'test'")
+        return split
+
+
+class SecondTestParams(Section):
+    """A second, held-out test set (stages ``second_test``, ``second_test_score``): rendered once
+    by the synthetic renderer with its own seed and flights, at ``synthesize.height`` x
+    ``synthesize.width`` (also with ``data.source: multipoint``), and evaluated with the test
+    protocol of ``evaluate`` (its seed, homographies, pipelines and ``max_pairs``) for the
+    methods named in ``methods`` (each one of ``evaluate.methods``). It is reported beside the
+    first test set and used for no choice."""
+
+    seed: Seed = 1
+    flights: Annotated[list[SecondTestFlight], Field(min_length=1)]
+    methods: Annotated[list[str], Field(min_length=1)]
+
+    @model_validator(mode="after")
+    def _unique(self) -> SecondTestParams:
+        for key, names in (("flights", [f.name for f in self.flights]), ("methods", self.methods)):
+            dup = sorted({n for n in names if names.count(n) > 1})
+            if dup:
+                raise ValueError(f"{key}: names must be unique, repeated: {dup}")
         return self
 
 
@@ -492,6 +531,7 @@ class Params(Section):
     pretrain: PretrainParams
     finetune: FinetuneParams
     evaluate: EvaluateParams
+    second_test: SecondTestParams
     report: ReportParams = ReportParams()
 
     def image_size(self) -> tuple[int, int]:
@@ -532,6 +572,25 @@ class Params(Section):
             raise ValueError(
                 f"report.match_methods = {self.report.match_methods}: {unknown} not in "
                 f"evaluate.methods (it has {sorted(self.evaluate.methods)})"
+            )
+        return self
+
+    @model_validator(mode="after")
+    def _second_test_is_runnable(self) -> Params:
+        methods = self.second_test.methods
+        unknown = [m for m in methods if m not in self.evaluate.methods]
+        if unknown:
+            raise ValueError(
+                f"second_test.methods = {methods}: {unknown} not in evaluate.methods (it has "
+                f"{sorted(self.evaluate.methods)})"
+            )
+        # Rendered at the synthesized size whatever data.source is (with synthetic data
+        # _sizes_fit has checked it).
+        h, w, window = self.synthesize.height, self.synthesize.width, self.evaluate.weighted.window
+        if h % window or w % window:
+            raise ValueError(
+                f"evaluate.weighted.window = {window} must divide the {h} x {w} images of the "
+                "second test set (synthesize.height, synthesize.width)"
             )
         return self
 
