@@ -186,6 +186,7 @@ stages:
         - xspec/evaluation/predict.py
         - xspec/evaluation/protocol.py
         - xspec/evaluation/results.py
+        - xspec/evaluation/runner.py
         - xspec/geometry.py
         - xspec/methods
         - xspec/model/__init__.py

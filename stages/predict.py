@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 from xspec.errors import reports_user_errors
 from xspec.params import load_params, pick
@@ -27,29 +26,16 @@ def main(argv: list[str] | None = None) -> int:
     spec = pick(params.evaluate.methods, args.method, "evaluate.methods", args.params)
 
     from xspec.data.split import read_split
-    from xspec.evaluation.predict import FILE, predict, write_predictions
-    from xspec.evaluation.protocol import protocol_keys, protocol_pairs
-    from xspec.methods import MethodNotRun
-    from xspec.methods.registry import build_method
-    from xspec.registration.interface import build_pipelines
+    from xspec.evaluation.runner import predict_method
 
     split = read_split(args.split)
-    out = Path(args.out) / FILE
-    pipelines = build_pipelines(spec.pipelines, params.evaluate)
-    try:
-        method = build_method(args.method, spec, params.evaluate.fast_inference)
-    except MethodNotRun as err:
-        write_predictions(out, args.method, spec.kind, spec.pipelines, [], not_run=str(err))
-        print(f"predict@{args.method}: not run: {err}")
-        return 0
-    n = len(protocol_keys(split.test, params.evaluate))
-    pairs = protocol_pairs(split.test, params.evaluate)
-    predictions = predict(args.method, method, pipelines, pairs, n, spec.rotation_search)
-    count = write_predictions(
-        out, args.method, spec.kind, spec.pipelines, predictions,
-        rotation_search=spec.rotation_search,
-    )  # fmt: skip
-    print(f"predict@{args.method}: {count} pairs, {', '.join(spec.pipelines)} -> {out}")
+    run = predict_method(args.method, spec, params.evaluate, split.test, args.out)
+    if run.not_run:
+        print(f"predict@{args.method}: not run: {run.not_run}")
+    else:
+        print(
+            f"predict@{args.method}: {run.pairs} pairs, {', '.join(spec.pipelines)} -> {run.path}"
+        )
     return 0
 
 

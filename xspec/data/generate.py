@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 import shutil
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
@@ -12,14 +12,18 @@ from tqdm import tqdm
 
 from xspec.data.hdf5 import PairWriter
 from xspec.data.synthetic import FlightConditions, RenderedPair, pair_seed, render_pair
-from xspec.params import SYNTHETIC_FILES, SynthesizeParams
+from xspec.params import SYNTHETIC_FILES, FlightParams, SynthesizeParams
 
 # The file names inside the output folder, as `data.*` expects them.
 FILE_NAMES = {key: Path(path).name for key, path in SYNTHETIC_FILES.items()}
 
 
 def flights_from_params(params: SynthesizeParams) -> list[FlightConditions]:
-    return [FlightConditions(**f.model_dump()) for f in params.flights]
+    return _conditions(params.flights)
+
+
+def _conditions(flights: Sequence[FlightParams]) -> list[FlightConditions]:
+    return [FlightConditions(**f.model_dump()) for f in flights]
 
 
 def _render(job: tuple[int, FlightConditions, int, int, int]) -> RenderedPair:
@@ -27,13 +31,15 @@ def _render(job: tuple[int, FlightConditions, int, int, int]) -> RenderedPair:
     return render_pair(pair_seed(seed, flight.name, index), flight, height, width)
 
 
-def _jobs(params: SynthesizeParams, split: str) -> Iterator[tuple[str, str, tuple]]:
-    for flight in flights_from_params(params):
+def _jobs(
+    seed: int, height: int, width: int, flights: Sequence[FlightParams], split: str
+) -> Iterator[tuple[str, str, tuple]]:
+    for flight in _conditions(flights):
         if flight.split != split:
             continue
         for i in range(flight.pairs):
             key = f"{flight.name}_{i:05d}"
-            yield key, flight.name, (params.seed, flight, i, params.height, params.width)
+            yield key, flight.name, (seed, flight, i, height, width)
 
 
 def generate_dataset(params: SynthesizeParams, out_dir: str | Path, workers: int = 0) -> dict:
@@ -50,18 +56,51 @@ def generate_dataset(params: SynthesizeParams, out_dir: str | Path, workers: int
     Returns:
         {"train_pairs": int, "test_pairs": int, "bytes": int}
     """
+    return _generate(params.seed, params.height, params.width, params.flights, out_dir,
+                     ("train", "test"), workers)  # fmt: skip
+
+
+def generate_test_set(
+    seed: int,
+    height: int,
+    width: int,
+    flights: Sequence[FlightParams],
+    out_dir: str | Path,
+    workers: int = 0,
+) -> dict:
+    """Render the test flights of ``flights`` into ``test.hdf5`` and ``test_labels.hdf5`` of
+    ``out_dir`` (the second test set), as :func:`generate_dataset` renders its test files: the
+    same renderer, pair seeds, keys and writer, so the bytes depend on the arguments alone.
+
+    Returns:
+        {"test_pairs": int, "bytes": int}
+    """
+    return _generate(seed, height, width, flights, out_dir, ("test",), workers)
+
+
+def _generate(
+    seed: int,
+    height: int,
+    width: int,
+    flights: Sequence[FlightParams],
+    out_dir: str | Path,
+    splits: Sequence[str],
+    workers: int,
+) -> dict:
     out_dir = Path(out_dir)
     tmp = out_dir.with_name(out_dir.name + ".tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     workers = workers or os.cpu_count() or 1
+    files = {
+        "train": (FILE_NAMES["train_images"], FILE_NAMES["train_labels"]),
+        "test": (FILE_NAMES["test_images"], FILE_NAMES["test_labels"]),
+    }
     counts = {}
     with ProcessPoolExecutor(workers) as pool:
-        for split, images, labels in (
-            ("train", FILE_NAMES["train_images"], FILE_NAMES["train_labels"]),
-            ("test", FILE_NAMES["test_images"], FILE_NAMES["test_labels"]),
-        ):
-            jobs = list(_jobs(params, split))
+        for split in splits:
+            images, labels = files[split]
+            jobs = list(_jobs(seed, height, width, flights, split))
             rendered = pool.map(_render, [job for _, _, job in jobs], chunksize=2)
             with PairWriter(tmp / images, tmp / labels) as writer:
                 bar = tqdm(rendered, total=len(jobs), desc=f"synthesize {split}", unit="pair")
