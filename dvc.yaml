@@ -251,6 +251,93 @@ stages:
     outs:
       - results/score
 
+  # The second, held-out test set: rendered once with its own seed and flights (second_test),
+  # then every method of second_test.methods over it with the predict stage's code and the
+  # test protocol of evaluate. One stage, not foreach: its deps list the source of each method
+  # of second_test.methods that is not in xspec/methods (a learned method's checkpoint,
+  # models/finetune/<name>.pt); tests/test_dvc_deps.py checks that none is missing.
+  second_test:
+    cmd: >-
+      python stages/second_test.py --params params.yaml --data data/second_test
+      --predictions results/second_test/predict
+    deps:
+      - stages/second_test.py
+      - xspec/__init__.py
+      - xspec/data/__init__.py
+      - xspec/data/generate.py
+      - xspec/data/hdf5.py
+      - xspec/data/homography.py
+      - xspec/data/split.py
+      - xspec/data/synthetic
+      - xspec/errors.py
+      - xspec/evaluation/__init__.py
+      - xspec/evaluation/metrics.py
+      - xspec/evaluation/predict.py
+      - xspec/evaluation/protocol.py
+      - xspec/evaluation/results.py
+      - xspec/evaluation/runner.py
+      - xspec/geometry.py
+      - xspec/methods
+      - xspec/model/__init__.py
+      - xspec/model/fold.py
+      - xspec/model/io.py
+      - xspec/model/network.py
+      - xspec/params.py
+      - xspec/registration
+      - xspec/registry.py
+    params:
+      - second_test
+      - synthesize.height
+      - synthesize.width
+      - evaluate.seed
+      - evaluate.fast_inference
+      - evaluate.source_spectrum
+      - evaluate.max_pairs
+      - evaluate.homography
+      - evaluate.classical
+      - evaluate.weighted
+      - evaluate.methods
+    outs:
+      - data/second_test
+      - results/second_test/predict
+
+  # The second test set's per-pair metrics: the score stage's script on its predictions.
+  second_test_score:
+    cmd: >-
+      python stages/score.py --params params.yaml --second-test
+      --predictions results/second_test/predict --out results/second_test/score
+    deps:
+      - stages/score.py
+      - xspec/__init__.py
+      - xspec/data/__init__.py
+      - xspec/data/hdf5.py
+      - xspec/data/homography.py
+      - xspec/data/split.py
+      - xspec/errors.py
+      - xspec/evaluation
+      - xspec/geometry.py
+      - xspec/methods/__init__.py
+      - xspec/methods/base.py
+      - xspec/methods/learned.py
+      - xspec/methods/lghd.py
+      - xspec/methods/orb.py
+      - xspec/methods/registry.py
+      - xspec/methods/sift.py
+      - xspec/methods/superpoint.py
+      - xspec/model/__init__.py
+      - xspec/model/fold.py
+      - xspec/model/io.py
+      - xspec/model/network.py
+      - xspec/params.py
+      - xspec/registration
+      - xspec/registry.py
+      - results/second_test/predict
+    params:
+      - evaluate.thresholds
+      - second_test.methods
+    outs:
+      - results/second_test/score
+
   # The results database (per-pair rows and the views of reports/sql/views.sql), the paper's
   # tables (reports/sql/*.sql rendered with the paper's numbers) and figures (from the database
   # and the exported predictions; no network runs here). The reports of the default run are

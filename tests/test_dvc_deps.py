@@ -9,6 +9,8 @@ from pathlib import Path
 import pytest
 import yaml
 
+from xspec.params import Params, load_params, read_yaml, validate_params
+
 from .conftest import ROOT
 
 # A registry imports every module of its package when first used (xspec.registry.Registry):
@@ -113,3 +115,40 @@ def test_closure_follows_imports_inside_functions() -> None:
     assert Path("xspec/evaluation/score.py") in closure  # imported inside main()
     assert Path("xspec/errors.py") in closure and Path("xspec/__init__.py") in closure
     assert Path("xspec/methods/sift.py") in closure  # discovered by the methods registry
+
+
+def _missing_sources(params: Params, deps: list[str]) -> list[str]:
+    """The sources (``evaluate.methods.<m>.source``) of the methods of ``second_test.methods``
+    that ``deps`` does not cover."""
+    sources = [params.evaluate.methods[m].source for m in params.second_test.methods]
+    return [s for s in sources if not _covered(Path(s), deps)]
+
+
+@pytest.mark.parametrize("params_file", ["params.yaml", "tests/params.tiny.yaml"])
+def test_second_test_depends_on_the_source_of_each_of_its_methods(params_file: str) -> None:
+    """The second_test stage is one stage over a list of methods, so dvc.yaml cannot take their
+    sources from params (as predict@<method> does with ${item.source}): it lists them, and a
+    learned method added to second_test.methods needs its checkpoint added there."""
+    params = load_params(ROOT / params_file)
+    missing = _missing_sources(params, _stages()["second_test"]["deps"])
+    assert not missing, f"dvc.yaml stage 'second_test' must depend on {missing}"
+
+
+def test_a_missing_checkpoint_dependency_is_found() -> None:
+    raw = read_yaml(ROOT / "params.yaml")
+    raw["second_test"]["methods"].append("transfer")
+    deps = [d for d in _stages()["second_test"]["deps"] if not d.startswith("models/")]
+    assert _missing_sources(validate_params(raw), deps) == ["models/finetune/transfer.pt"]
+
+
+def test_second_test_stages_read_the_params_predict_and_score_read() -> None:
+    """The second test set is predicted and scored as the first: the same evaluate keys."""
+    stages = _stages()
+    predict = {k for k in stages["predict"]["params"] if "${" not in k}
+    assert predict <= set(stages["second_test"]["params"])
+    assert "evaluate.methods" in stages["second_test"]["params"]  # every method's entry
+    score = set(stages["score"]["params"]) - {"evaluate.methods"}
+    assert score | {"second_test.methods"} == set(stages["second_test_score"]["params"])
+    assert {"second_test", "synthesize.height", "synthesize.width"} <= set(
+        stages["second_test"]["params"]
+    )
