@@ -345,7 +345,8 @@ stages:
   report:
     cmd: >-
       python stages/report.py --params params.yaml --split data/split.json
-      --results results/score --predictions results/predict --sql reports/sql
+      --results results/score --predictions results/predict
+      --second-test results/second_test/score --sql reports/sql
       --paper reports/paper_numbers.yaml --db reports/results.duckdb --tables reports/tables.md
       --figures reports/figures --metrics metrics/report.json
     deps:
@@ -389,10 +390,12 @@ stages:
       - reports/paper_numbers.yaml
       - results/score
       - results/predict
+      - results/second_test/score
       - data/split.json
       - ${data.test_images}
     params:
       - evaluate
+      - second_test
       - report
     outs:
       - reports/results.duckdb:

@@ -1,9 +1,10 @@
 """DVC stage `report`: the results database, the paper's tables and the figures.
 
-Builds the DuckDB database from the score stage's per-pair CSV files (and the views of
-``reports/sql/views.sql``), runs the SQL files of the tables on it, writes them as markdown with
-the paper's numbers beside ours, draws the figures from the database and the exported
-predictions, and writes the headline success rates (read from the views) as DVC metrics.
+Builds the DuckDB database from the score stages' per-pair CSV files, the first test set's and
+the second, held-out one's (and the views of ``reports/sql/views.sql``), runs the SQL files of
+the tables on it, writes them as markdown with the paper's numbers beside ours, draws the
+figures from the database and the exported predictions, and writes the headline success rates
+(read from the views) as DVC metrics.
 """
 
 from __future__ import annotations
@@ -32,6 +33,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--split", required=True, help="the split manifest (test images)")
     parser.add_argument("--results", required=True, help="folder of results/score/<method>")
     parser.add_argument("--predictions", required=True, help="folder of results/predict/<m>")
+    parser.add_argument(
+        "--second-test", required=True, help="folder of results/second_test/score/<method>"
+    )
     parser.add_argument("--sql", required=True, help="folder of the views' and tables' SQL")
     parser.add_argument("--paper", required=True, help="the paper's numbers (YAML)")
     parser.add_argument("--db", required=True, help="the DuckDB file to (re)create")
@@ -56,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
         params,
         git_rev(),
         Path(args.sql) / "views.sql",
+        {m: Path(args.second_test) / m for m in params.second_test.methods},
     )
     print(f"{args.db}: " + ", ".join(f"{n} {table}" for table, n in counts.items()))
     metrics = write_report(args.db, args.sql, args.paper, args.tables, args.metrics)

@@ -46,19 +46,32 @@ SELECT method, pairs, n_keypoints, repeatability, matching_score, mma,
     (coalesce(area_st / nullif(n_gt_st, 0), 0.0)
         + coalesce(area_ts / nullif(n_gt_ts, 0), 0.0)) / 2 AS map
 FROM per_pair LEFT JOIN area USING (method);
--- Per method, pipeline of the method and eps of the run's evaluate.thresholds.success_px:
--- success = share of the method's test pairs with ACE < eps px, a failed estimate counting as a
--- failure (never dropped); a method that was not run has pairs = 0 and NULL success.
-CREATE VIEW method_success AS
+-- Per test set, method, pipeline of the method and eps of the run's
+-- evaluate.thresholds.success_px: success = share of the method's pairs of that test set with
+-- ACE < eps px, a failed estimate counting as a failure (never dropped); a method that was not
+-- run has pairs = 0 and NULL success. test_set 'test': the test set of data.test_images (tables
+-- methods and registration); 'second_test': the second, held-out test set (second_test_methods
+-- and second_test_registration, the same columns). method_success and second_test_success below
+-- are its rows of one test set each, so both share this one definition.
+CREATE VIEW test_set_success AS
 WITH eps AS (
     SELECT unnest(CAST(params -> '$.evaluate.thresholds.success_px' AS DOUBLE[])) AS eps
     FROM (SELECT params FROM runs ORDER BY created DESC LIMIT 1)
 ),
 targets AS (
-    SELECT method, position, kind, unnest(pipelines) AS pipeline, not_run FROM methods
+    SELECT 'test' AS test_set, method, position, kind, unnest(pipelines) AS pipeline, not_run
+    FROM methods
+    UNION ALL
+    SELECT 'second_test', method, position, kind, unnest(pipelines), not_run
+    FROM second_test_methods
+),
+pair_rows AS (
+    SELECT 'test' AS test_set, method, pipeline, pair, failed, ace FROM registration
+    UNION ALL
+    SELECT 'second_test', method, pipeline, pair, failed, ace FROM second_test_registration
 )
 SELECT
-    t.pipeline, t.method, t.kind, t.position, e.eps,
+    t.test_set, t.pipeline, t.method, t.kind, t.position, e.eps,
     count(r.pair) AS pairs,
     count_if(NOT r.failed AND r.ace < e.eps) AS successes,
     CASE WHEN count(r.pair) > 0
@@ -66,8 +79,15 @@ SELECT
     t.not_run
 FROM targets t
 CROSS JOIN eps e
-LEFT JOIN registration r ON r.method = t.method AND r.pipeline = t.pipeline
-GROUP BY t.pipeline, t.method, t.kind, t.position, e.eps, t.not_run;
+LEFT JOIN pair_rows r
+    ON r.test_set = t.test_set AND r.method = t.method AND r.pipeline = t.pipeline
+GROUP BY t.test_set, t.pipeline, t.method, t.kind, t.position, e.eps, t.not_run;
+-- The first test set's rows (Tables I and IV, metrics/report.json).
+CREATE VIEW method_success AS
+SELECT * EXCLUDE (test_set) FROM test_set_success WHERE test_set = 'test';
+-- The second test set's rows (the table "Second test set").
+CREATE VIEW second_test_success AS
+SELECT * EXCLUDE (test_set) FROM test_set_success WHERE test_set = 'second_test';
 
 -- Table IV's ablations: every fine-tuning variant (table `variants`, params order), grouped by the
 -- pretrained network it starts from (`init`: multipoint_w for the paper's, xfeat_thermal for the

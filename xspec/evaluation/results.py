@@ -25,6 +25,16 @@ Tables (one row per ...):
 - ``variants``: fine-tuning variant of ``finetune.variants``. ``variant``, ``position`` (its
   place in params), ``init`` (the pretraining variant it starts from), ``corner, frobenius,
   transfer, descriptor, detector`` (DOUBLE, its loss weights lambda).
+- ``second_test_registration``, ``second_test_features``, ``second_test_matches``,
+  ``second_test_methods``: the same columns and keys as ``registration``, ``features``,
+  ``matches`` and ``methods``, for the second, held-out test set (the ``second_test`` and
+  ``second_test_score`` stages; ``second_test_methods`` holds the methods of
+  ``second_test.methods``, ``position`` their place in ``evaluate.methods``). Its pairs are
+  kept in tables of their own rather than in the first test set's with a ``test_set`` column,
+  so every existing table, view and query (the figures', ``xspec query``'s, the experiments
+  database's, which copies ``registration`` and the other four) reads the first test set
+  exactly as before, and a query can never mix the two sets by forgetting a filter. Empty when
+  the report is built without them.
 Views (their one definition is ``reports/sql/views.sql``, created by :func:`build_database`):
 
 - ``method_features`` (a view): one row per method with classical features: ``pairs``,
@@ -35,6 +45,11 @@ Views (their one definition is ``reports/sql/views.sql``, created by :func:`buil
 - ``method_success`` (a view): one row per method, pipeline of the method and success threshold
   ``eps`` of the run: ``pairs, successes, success`` (a failure counts as one), the numbers of
   Tables I and IV.
+- ``test_set_success`` (a view): the one definition of success, over both test sets:
+  ``test_set`` (``'test'``: ``methods`` and ``registration``; ``'second_test'``: the
+  ``second_test_*`` tables) then ``method_success``'s columns. ``method_success`` is its
+  ``'test'`` rows and ``second_test_success`` its ``'second_test'`` rows, both without
+  ``test_set``; the table "Second test set" reads it.
 - ``runs``: the one run the rows come from. ``run`` (VARCHAR, a hash of rev and params),
   ``created`` (TIMESTAMP, UTC), ``git_rev`` (VARCHAR), ``params`` (JSON, the whole params.yaml).
 
@@ -79,33 +94,53 @@ MATCHES_CSV: dict[str, str] = {
     "correct_source": "BOOLEAN",
 }  # fmt: skip
 
-SCHEMA = f"""
-CREATE TABLE runs (run VARCHAR PRIMARY KEY, created TIMESTAMP, git_rev VARCHAR, params JSON);
-CREATE TABLE methods (
+
+def _methods_table(name: str) -> str:
+    return f"""
+CREATE TABLE {name} (
     method VARCHAR PRIMARY KEY, position INTEGER, kind VARCHAR, source VARCHAR,
     pipelines VARCHAR[], options JSON, threshold DOUBLE, not_run VARCHAR
-);
-CREATE TABLE variants (
-    variant VARCHAR PRIMARY KEY, position INTEGER, init VARCHAR, corner DOUBLE,
-    frobenius DOUBLE, transfer DOUBLE, descriptor DOUBLE, detector DOUBLE
-);
-CREATE TABLE registration (
+);"""
+
+
+def _row_tables(prefix: str) -> str:
+    """The per-pair tables, their names prefixed (``second_test_``: the second test set's)."""
+    return f"""
+CREATE TABLE {prefix}registration (
     method VARCHAR NOT NULL, pipeline VARCHAR NOT NULL, pair VARCHAR NOT NULL, flight VARCHAR,
     ace DOUBLE NOT NULL, n_matches INTEGER, n_inliers INTEGER, failed BOOLEAN NOT NULL,
     reason VARCHAR, seconds_features DOUBLE, seconds_registration DOUBLE, seconds DOUBLE,
     {", ".join(f"{c} DOUBLE" for c in H_COLUMNS)},
     PRIMARY KEY (method, pipeline, pair)
 );
-CREATE TABLE features (
+CREATE TABLE {prefix}features (
     method VARCHAR NOT NULL, pair VARCHAR NOT NULL, flight VARCHAR, n_keypoints DOUBLE,
     repeatability DOUBLE, matching_score DOUBLE, mma DOUBLE, n_gt_source INTEGER NOT NULL,
     n_gt_target INTEGER NOT NULL, PRIMARY KEY (method, pair)
 );
-CREATE TABLE matches (
+CREATE TABLE {prefix}matches (
     method VARCHAR NOT NULL, pair VARCHAR NOT NULL, distance DOUBLE, correct BOOLEAN NOT NULL,
     correct_source BOOLEAN NOT NULL, idx BIGINT NOT NULL
-);
-"""
+);"""
+
+
+SECOND_TEST = "second_test_"  # the prefix of the second test set's tables
+# Every table; the second test set's have the same columns and keys as methods, registration,
+# features and matches (module docstring).
+SCHEMA = (
+    "\nCREATE TABLE runs (run VARCHAR PRIMARY KEY, created TIMESTAMP, git_rev VARCHAR, "
+    "params JSON);"
+    + _methods_table("methods")
+    + """
+CREATE TABLE variants (
+    variant VARCHAR PRIMARY KEY, position INTEGER, init VARCHAR, corner DOUBLE,
+    frobenius DOUBLE, transfer DOUBLE, descriptor DOUBLE, detector DOUBLE
+);"""
+    + _row_tables("")
+    + _methods_table(f"{SECOND_TEST}methods")
+    + _row_tables(SECOND_TEST)
+    + "\n"
+)
 
 
 def _nan_to_null(column: str) -> str:
@@ -175,8 +210,11 @@ def _check_header(path: Path, columns: Sequence[str]) -> None:
         )
 
 
-def _load_csv(con: duckdb.DuckDBPyConnection, table: str, path: Path, method: str) -> int:
-    """Append one CSV to ``table``; returns the number of rows read. Errors name the file."""
+def _load_csv(
+    con: duckdb.DuckDBPyConnection, table: str, path: Path, method: str, prefix: str = ""
+) -> int:
+    """Append one CSV of ``table``'s kind to table ``prefix + table``; returns the number of rows
+    read. Errors name the file."""
     _, types = CSV_FILES[table]
     _check_header(path, list(types))
     spec = "{" + ", ".join(f"{_sql_string(k)}: {_sql_string(v)}" for k, v in types.items()) + "}"
@@ -196,7 +234,7 @@ def _load_csv(con: duckdb.DuckDBPyConnection, table: str, path: Path, method: st
             raise ResultsError(
                 f"{path}: rows of method {[w[0] for w in wrong]} in the results of {method!r}"
             )
-        con.execute(f"INSERT INTO {table} SELECT * FROM staged")
+        con.execute(f"INSERT INTO {prefix}{table} SELECT * FROM staged")
         return con.execute("SELECT count(*) FROM staged").fetchone()[0]
     except duckdb.ConstraintException as err:
         raise ResultsError(f"{path}: duplicate or missing key values: {err}") from err
@@ -223,6 +261,7 @@ def _insert_methods(
     params: Params,
     methods: Sequence[str],
     not_run: Mapping[str, str | None],
+    table: str = "methods",
 ) -> None:
     specs = params.evaluate.methods
     for position, name in enumerate(m for m in specs if m in methods):
@@ -231,7 +270,7 @@ def _insert_methods(
         if spec.kind == "learned":
             threshold = float(spec.options.get("threshold") or DEFAULT_THRESHOLD)
         con.execute(
-            "INSERT INTO methods VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
+            f"INSERT INTO {table} VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
             [
                 name, position, spec.kind, spec.source, list(spec.pipelines),
                 json.dumps(spec.options), threshold, not_run.get(name),
@@ -250,8 +289,9 @@ def build_database(
     params: Params,
     git_rev: str,
     views: str | Path,
+    second_test_dirs: Mapping[str, str | Path] | None = None,
 ) -> dict[str, int]:
-    """(Re)create the results database from the score stage's CSV files.
+    """(Re)create the results database from the score stages' CSV files.
 
     The database is written to a temporary file next to ``db_path`` and moved over it at the
     end, so a rebuild replaces the old rows (never duplicates them) and a reader never sees a
@@ -266,9 +306,13 @@ def build_database(
         params: the validated params the rows were produced with (stored as JSON in ``runs``).
         git_rev: the revision of the code, stored in ``runs``.
         views: the SQL file of the views (``reports/sql/views.sql``).
+        second_test_dirs: the same for the second test set (the ``second_test_score`` stage's
+            folders), loaded into the ``second_test_*`` tables; every name must be in
+            ``params.second_test.methods``. None: those tables stay empty.
 
     Returns:
-        Rows per table, e.g. ``{"registration": 96, "features": 48, "matches": 7072, ...}``.
+        Rows per table, e.g. ``{"registration": 96, "features": 48, "matches": 7072, ...,
+        "second_test_registration": 96, ...}``.
 
     Raises:
         ResultsError: an unknown method, a missing or malformed CSV, status or views file
@@ -281,7 +325,17 @@ def build_database(
             f"results of {unknown} given, but evaluate.methods has no such method "
             f"(it has {sorted(params.evaluate.methods)})"
         )
+    second_test_dirs = dict(second_test_dirs or {})
+    unknown = sorted(set(second_test_dirs) - set(params.second_test.methods))
+    if unknown:
+        raise ResultsError(
+            f"second test results of {unknown} given, but second_test.methods has no such method "
+            f"(it has {list(params.second_test.methods)})"
+        )
     not_run = {m: _not_run(Path(folder) / "method.json") for m, folder in result_dirs.items()}
+    second_not_run = {
+        m: _not_run(Path(folder) / "method.json") for m, folder in second_test_dirs.items()
+    }
     views = Path(views)
     if not views.is_file():
         raise ResultsError(f"{views}: the views' SQL file is missing")
@@ -294,6 +348,7 @@ def build_database(
         con = duckdb.connect(str(tmp))
         try:
             counts = _fill(con, result_dirs, params, git_rev, not_run)
+            counts |= _fill_second_test(con, second_test_dirs, params, second_not_run)
             try:
                 con.execute(views_sql)
             except duckdb.Error as err:
@@ -332,14 +387,38 @@ def _fill(
             "INSERT INTO variants VALUES (?, ?, ?, ?, ?, ?, ?, ?)",
             [name, position, v.init, w.corner, w.frobenius, w.transfer, w.descriptor, w.detector],
         )
+    _load_rows(con, result_dirs, not_run)
+    tables = ("registration", "features", "matches", "methods", "variants", "runs")
+    return {t: con.execute(f"SELECT count(*) FROM {t}").fetchone()[0] for t in tables}
+
+
+def _fill_second_test(
+    con: duckdb.DuckDBPyConnection,
+    result_dirs: Mapping[str, str | Path],
+    params: Params,
+    not_run: Mapping[str, str | None],
+) -> dict[str, int]:
+    _insert_methods(con, params, list(result_dirs), not_run, f"{SECOND_TEST}methods")
+    _load_rows(con, result_dirs, not_run, SECOND_TEST)
+    tables = [f"{SECOND_TEST}{t}" for t in ("registration", "features", "matches", "methods")]
+    return {t: con.execute(f"SELECT count(*) FROM {t}").fetchone()[0] for t in tables}
+
+
+def _load_rows(
+    con: duckdb.DuckDBPyConnection,
+    result_dirs: Mapping[str, str | Path],
+    not_run: Mapping[str, str | None],
+    prefix: str = "",
+) -> None:
     for method, folder in result_dirs.items():
-        n = {t: _load_csv(con, t, Path(folder) / f, method) for t, (f, _) in CSV_FILES.items()}
+        n = {
+            t: _load_csv(con, t, Path(folder) / f, method, prefix)
+            for t, (f, _) in CSV_FILES.items()
+        }
         if not_run[method] is not None and any(n.values()):
             raise ResultsError(
                 f"{folder}: {method} is marked not run ({not_run[method]}) but has result rows"
             )
-    tables = ("registration", "features", "matches", "methods", "variants", "runs")
-    return {t: con.execute(f"SELECT count(*) FROM {t}").fetchone()[0] for t in tables}
 
 
 # A reader's connection can reach nothing but the database: no file or network access

@@ -6,8 +6,10 @@ Every table reads only the database (its ``runs.params`` gives the thresholds), 
 carry 95 % exact binomial (Clopper–Pearson) intervals over the test pairs
 (:func:`xspec.report.intervals.clopper_pearson`); the paired differences between methods
 (``paired_comparisons.sql`` names them, ``pair_success.sql`` gives the per-pair successes) carry
-Tango's score interval (:func:`xspec.report.intervals.paired_difference`). A method that was not
-run reads "not run" in every cell, never a number.
+Tango's score interval (:func:`xspec.report.intervals.paired_difference`). The second, held-out
+test set's table (``second_test_success.sql``) puts each method of ``second_test.methods`` on
+both test sets side by side. A method that was not run reads "not run" in every cell, never a
+number.
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ NOT_RUN = "not run"
 NOT_EVALUATED = "not evaluated"
 SQL_FILES = (
     "table1_success.sql", "pair_success.sql", "table2_features.sql", "table3_threshold.sql",
-    "table4_ablation.sql", "paired_comparisons.sql", "headline.sql",
+    "table4_ablation.sql", "paired_comparisons.sql", "headline.sql", "second_test_success.sql",
 )  # fmt: skip
 FEATURE_KEYS = ("n_keypoints", "repeatability", "matching_score", "mma", "map")
 FEATURE_HEADER = ("N_K", "Rep.", "M.Score", "MMA", "mAP")
@@ -154,6 +156,63 @@ def table1(records: Sequence[dict[str, Any]], paper: Paper) -> str:
                      *_paper_success(p, paper, eps)]
                 )  # fmt: skip
     return markdown_table(header, out)
+
+
+TEST_SETS = {"test": "first", "second_test": "second (held out)"}
+
+
+def _count_cell(r: dict[str, Any]) -> str:
+    """successes/pairs, the rate and its Clopper–Pearson interval; "not run" without pairs."""
+    if r["not_run"] is not None or r["pairs"] == 0:
+        return NOT_RUN
+    interval = clopper_pearson(r["successes"], r["pairs"])
+    return f"{r['successes']}/{r['pairs']} = {_rate(r['success'], interval)}"
+
+
+def second_test_table(records: Sequence[dict[str, Any]]) -> str:
+    """The second test set beside the first: per method of ``second_test.methods`` and
+    pipeline, one row per test set with successes/pairs and the rate's interval per eps.
+
+    Args:
+        records: rows of ``second_test_success.sql``.
+    """
+    eps = sorted({float(r["eps"]) for r in records})
+    rows: dict[tuple[str, str, str], dict[str, Any]] = {}
+    for r in records:
+        row = rows.setdefault((r["pipeline"], r["method"], r["test_set"]), {**r, "cells": {}})
+        row["cells"][float(r["eps"])] = _count_cell(r)
+    header = ["pipeline", "method", "test set", "pairs", *(f"ACE < {e:g} px" for e in eps)]
+    out = [
+        [
+            pipeline, f"`{method}`", TEST_SETS.get(test_set, test_set),
+            str(row["pairs"]) if row["not_run"] is None else NOT_RUN,
+            *(row["cells"][e] for e in eps),
+        ]
+        for (pipeline, method, test_set), row in rows.items()
+    ]  # fmt: skip
+    return markdown_table(header, out)
+
+
+def _second_test_notes(params: dict[str, Any], records: Sequence[dict[str, Any]]) -> str:
+    second = params.get("second_test") or {}
+    flights = "; ".join(
+        f"`{f['name']}` ({f['hour']:g} h, haze {f['haze']:g}, {f['pairs']} pairs)"
+        for f in second.get("flights", [])
+    )
+    synth = params["synthesize"]
+    return (
+        ("" if records else "\nNo method of `second_test.methods` in the database.\n")
+        + _not_run_notes([r for r in records if r["test_set"] == "second_test"])
+        + "\n- The second test set is rendered once by the synthetic renderer with its own seed "
+        f"(`second_test.seed` = {second.get('seed')}; `synthesize.seed` = {synth['seed']}) and "
+        f"flights: {flights}, at {synth['height']}x{synth['width']} (synthetic whatever "
+        "`data.source` is), and evaluated with the first test set's protocol (`evaluate`: one "
+        "seeded homography per pair, the same pipelines and thresholds). Nothing else in the "
+        "study reads it: no choice (method, threshold, epoch, params) is made on it.\n"
+        '- Rows "first": the test set of Table I; "second (held out)": the second test set. '
+        f"Cells: successes/pairs = success rate [{LEVEL:.0%} Clopper–Pearson interval]; "
+        "`reports/sql/second_test_success.sql`."
+    )
 
 
 def _feature_cells(row: dict[str, Any]) -> list[str]:
@@ -381,6 +440,9 @@ def render_report(con: duckdb.DuckDBPyConnection, sql_dir: str | Path, paper: Pa
         _preamble(params, pairs, paper),
         "## Table I: registration success\n\n" + table1(t1, paper)
         + _not_run_notes(t1),
+        "## Second test set (held out, used for no choice)\n\n"
+        + second_test_table(results["second_test_success.sql"])
+        + _second_test_notes(params, results["second_test_success.sql"]),
         "## Table II: feature metrics, classical pipeline\n\n"
         + table2(results["table2_features.sql"], paper),
         "## Table III: MultiPoint detection threshold, classical pipeline\n\n"
