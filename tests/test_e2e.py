@@ -126,12 +126,19 @@ def test_repro_is_up_to_date_and_params_rerun_only_dependents(project: Path) -> 
     def sift_option(p):
         p["evaluate"]["methods"]["sift"]["options"] = {"nfeatures": 100}
 
+    def second_seed(p):
+        p["second_test"]["seed"] = 9
+
     assert _changed_stages(project, split_seed) == {"split"}
     assert _changed_stages(project, transfer_weight) == {"finetune@transfer"}
     assert _changed_stages(project, weighted_pretrain) == {"pretrain@multipoint_w"}
     # A metric threshold rescores the predictions; no network, no predict stage reruns.
-    assert _changed_stages(project, correct_px) == {"score", "report"}
-    assert _changed_stages(project, sift_option) == {"predict@sift", "score", "report"}
+    assert _changed_stages(project, correct_px) == {"score", "second_test_score", "report"}
+    # sift is in second_test.methods too
+    assert _changed_stages(project, sift_option) == {
+        "predict@sift", "score", "second_test", "report"
+    }  # fmt: skip
+    assert _changed_stages(project, second_seed) == {"second_test", "report"}
 
 
 def test_repro_finetunes_every_variant(project: Path) -> None:
@@ -222,6 +229,37 @@ def test_repro_reports_results_in_duckdb(project: Path) -> None:
         assert (project / f"reports/figures/{name}.png").stat().st_size > 5_000
 
 
+def test_repro_renders_predicts_and_reports_the_second_test_set(project: Path) -> None:
+    """The second_test and second_test_score stages: the held-out set rendered with its own
+    seed and flights, every method of second_test.methods predicted and scored on it, its rows
+    in the database and its table in the report."""
+    params = yaml.safe_load((project / "params.yaml").read_text())
+    second, methods = params["second_test"], params["evaluate"]["methods"]
+    images = project / "data/second_test/test.hdf5"
+    keys = list(check_image_file(images, read_values=True))
+    assert len(keys) == sum(f["pairs"] for f in second["flights"])
+    assert {a["flight"] for a in read_attrs(images).values()} == {
+        f["name"] for f in second["flights"]
+    }
+    for name in second["methods"]:
+        status = json.loads((project / f"results/second_test/score/{name}/method.json").read_text())
+        assert (status["not_run"] is None) == (methods[name]["kind"] != "superpoint")
+        assert (project / f"results/second_test/predict/{name}/predictions.h5").is_file()
+    db = project / "reports/results.duckdb"
+    rows = _query_json(
+        project, db,
+        "SELECT method, count(*) AS n FROM second_test_registration GROUP BY ALL ORDER BY ALL",
+    )  # fmt: skip
+    assert rows == [
+        {"method": m, "n": len(keys) * len(methods[m]["pipelines"])}
+        for m in sorted(second["methods"])
+        if methods[m]["kind"] != "superpoint"
+    ]
+    tables = (project / "reports/tables.md").read_text()
+    assert "## Second test set (held out, used for no choice)" in tables
+    assert f"| classical | `sift` | second (held out) | {len(keys)} | " in tables
+
+
 def test_sweep_experiments_collected_into_duckdb(project: Path, tmp_path: Path) -> None:
     """`xspec experiments sweep` queues a grid over one loss weight as DVC experiments and runs
     it (only that variant's fine-tuning and what reads it); `xspec experiments collect` puts
@@ -293,7 +331,7 @@ def test_exp_run_threshold_rescores_without_networks(project: Path) -> None:
     before = correct()
     out = _run(["dvc", "exp", "run", "-S", "evaluate.thresholds.correct_px=2"], project)
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
-    assert ran == {"score", "report"}
+    assert ran == {"score", "second_test_score", "report"}
     assert correct() <= before
 
 
