@@ -282,6 +282,7 @@ stages:
       - xspec/model/fold.py
       - xspec/model/io.py
       - xspec/model/network.py
+      - xspec/model/xfeat.py
       - xspec/params.py
       - xspec/registration
       - xspec/registry.py
@@ -328,6 +329,7 @@ stages:
       - xspec/model/fold.py
       - xspec/model/io.py
       - xspec/model/network.py
+      - xspec/model/xfeat.py
       - xspec/params.py
       - xspec/registration
       - xspec/registry.py
