@@ -286,6 +286,8 @@ stages:
       - xspec/params.py
       - xspec/registration
       - xspec/registry.py
+      - models/pretrain/xfeat_packaged.pt
+      - models/finetune/xfeat_transfer.pt
     params:
       - second_test
       - synthesize.height

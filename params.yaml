@@ -210,7 +210,7 @@ second_test:
   flights:
     - {name: s01_earlymorning, hour: 7.0, split: test, pairs: 24, haze: 0.25}
     - {name: s02_lateafternoon, hour: 16.5, split: test, pairs: 24, haze: 0.05}
-  methods: [sift, sift_rot, xfeat, xfeat_rot]
+  methods: [sift_rot, xfeat_rot, xfeat_net, xfeat_transfer]   # rotation search on for all
 
 report:
   match_methods: [sift, xfeat_rot, xfeat_transfer]   # reports/figures/matches.png: one row per method (classical)

@@ -137,7 +137,8 @@ def test_second_test_depends_on_the_source_of_each_of_its_methods(params_file: s
 def test_a_missing_checkpoint_dependency_is_found() -> None:
     raw = read_yaml(ROOT / "params.yaml")
     raw["second_test"]["methods"].append("transfer")
-    deps = [d for d in _stages()["second_test"]["deps"] if not d.startswith("models/")]
+    deps = _stages()["second_test"]["deps"]
+    assert "models/finetune/transfer.pt" not in deps
     assert _missing_sources(validate_params(raw), deps) == ["models/finetune/transfer.pt"]
 
 
