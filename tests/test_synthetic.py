@@ -148,7 +148,6 @@ class TestPairSeed:
 class TestFlightConditions:
     def test_default_flights_splits_disjoint(self) -> None:
         from xspec.data.generate import flights_from_params
-        from xspec.params import load_params
 
         from .conftest import ROOT
 
@@ -578,13 +577,33 @@ def params(tmp_path_factory) -> Path:
     return path
 
 
+def _generate_in_child(params: Path, out: Path, workers: int) -> None:
+    """``generate_dataset`` in a fresh interpreter. Its process pool forks; a fork of a pytest
+    process whose earlier tests started OpenCV, OpenBLAS or DuckDB threads can deadlock in the
+    child (seen after test_results and test_report), which a fresh process cannot."""
+    code = (
+        "import sys\n"
+        "from xspec.data.generate import generate_dataset\n"
+        "from xspec.params import load_params\n"
+        "generate_dataset(load_params(sys.argv[1]).synthesize, sys.argv[2], "
+        "workers=int(sys.argv[3]))\n"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", code, str(params), str(out), str(workers)],
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 0, run.stderr[-3000:]
+
+
 @pytest.fixture(scope="module")
 def native(params: Path, tmp_path_factory) -> dict[str, str]:
-    """The md5 of each file the synthesize stage writes for ``params``, rendered here."""
-    from xspec.data.generate import generate_dataset
-
+    """The md5 of each file the synthesize stage writes for ``params``, rendered natively (by
+    ``generate_dataset`` in a child process, see :func:`_generate_in_child`)."""
     out = tmp_path_factory.mktemp("native") / "synthetic"
-    generate_dataset(load_params(params).synthesize, out, workers=1)
+    _generate_in_child(params, out, workers=1)
     return _md5s(out)
 
 
@@ -594,9 +613,7 @@ class TestReproducible:
     that run as on other CPUs."""
 
     def test_render_twice_same_bytes(self, params: Path, native: dict, tmp_path: Path) -> None:
-        from xspec.data.generate import generate_dataset
-
-        generate_dataset(load_params(params).synthesize, tmp_path / "again", workers=2)
+        _generate_in_child(params, tmp_path / "again", workers=2)
         assert _md5s(tmp_path / "again") == native
         assert len(native) == 4
 
