@@ -104,6 +104,20 @@ stages:
             cache: false
             x: step
 
+  # XFeat's packaged network, untrained, as our checkpoint: the reference method xfeat_net.
+  xfeat_packaged:
+    cmd: python stages/xfeat_packaged.py --out models/xfeat_packaged.pt
+    deps:
+      - stages/xfeat_packaged.py
+      - xspec/__init__.py
+      - xspec/errors.py
+      - xspec/model/__init__.py
+      - xspec/model/io.py
+      - xspec/model/network.py
+      - xspec/model/xfeat.py
+    outs:
+      - models/xfeat_packaged.pt
+
   finetune:
     foreach: ${finetune.variants}
     do:
@@ -286,7 +300,7 @@ stages:
       - xspec/params.py
       - xspec/registration
       - xspec/registry.py
-      - models/pretrain/xfeat_packaged.pt
+      - models/xfeat_packaged.pt
       - models/finetune/xfeat_transfer.pt
     params:
       - second_test

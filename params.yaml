@@ -97,7 +97,7 @@ pretrain:
     # the dual-softmax descriptor loss on the cross-spectral training pairs, BatchNorms frozen,
     # rotations of +-45 deg (rotation search covers the quarter turns at test time). The
     # keypoint head gets no loss (lambda_K = 0). Recipe and learning curves: README, "XFeat
-    # backbone". xfeat_packaged: the same network untrained (0 epochs), the reference.
+    # backbone". The same network untrained is the stage xfeat_packaged (the reference).
     xfeat_thermal:
       architecture: xfeat
       weighted_detector: true
@@ -105,7 +105,6 @@ pretrain:
       descriptor_loss: dual_softmax
       train: {epochs: 20, lr: 0.0003, freeze_batchnorm: true}
       augment: {rotation: 0.785}
-    xfeat_packaged: {architecture: xfeat, weighted_detector: true, train: {epochs: 0}}
 
 # Task-oriented fine-tuning (stages finetune@<variant>), every variant with the same loop and
 # epochs. Paper: Adam lr 1e-5, batch 32, 1000 epochs, early stopping on validation registration
@@ -188,7 +187,7 @@ evaluate:
     # search; the classical pipeline (xfeat_net and xfeat_transfer only, for the study's time)
     # takes XFeat's own kind of detections: the top 4096 5x5-NMS peaks of heatmap x reliability. xfeat_net: XFeat's packaged
     # network, untrained, through the same extraction and pipelines: the reference of the rest.
-    xfeat_net: {kind: learned, source: models/pretrain/xfeat_packaged.pt, pipelines: [classical, weighted], rotation_search: true, options: {threshold: 0.0, nms_radius: 2, max_keypoints: 4096, reliability: true}}
+    xfeat_net: {kind: learned, source: models/xfeat_packaged.pt, pipelines: [classical, weighted], rotation_search: true, options: {threshold: 0.0, nms_radius: 2, max_keypoints: 4096, reliability: true}}
     xfeat_thermal: {kind: learned, source: models/pretrain/xfeat_thermal.pt, pipelines: [weighted], rotation_search: true}
     xfeat_base: {kind: learned, source: models/finetune/xfeat_base.pt, pipelines: [weighted], rotation_search: true}
     xfeat_transfer: {kind: learned, source: models/finetune/xfeat_transfer.pt, pipelines: [classical, weighted], rotation_search: true, options: {threshold: 0.0, nms_radius: 2, max_keypoints: 4096, reliability: true}}
