@@ -41,6 +41,9 @@ pretrain:
   variants:
     multipoint: {weighted_detector: false}
     multipoint_w: {weighted_detector: true}
+    # The XFeat backbone as the default has it, 1 epoch: the second_test stage depends on
+    # models/finetune/xfeat_transfer.pt (the default evaluates it on the second test set).
+    xfeat_thermal: {architecture: xfeat, weighted_detector: true, detector: 0.0, descriptor_loss: dual_softmax, train: {epochs: 1, freeze_batchnorm: true}}
 
 finetune:
   train: {seed: 0, epochs: 1, batch_size: 2, lr: 0.0001, device: cpu, amp: none, channels_last: true, workers: 0, processes: 1, patience: 0, val_batches: 0}
@@ -54,6 +57,7 @@ finetune:
     frobenius: {init: multipoint_w, loss: {frobenius: 1.0, descriptor: 1.0, detector: 1.0}}
     transfer_corner: {init: multipoint_w, loss: {transfer: 1.0, corner: 1.0, descriptor: 1.0, detector: 1.0}}
     transfer_frobenius: {init: multipoint_w, loss: {transfer: 1.0, frobenius: 1.0, descriptor: 1.0, detector: 1.0}}
+    xfeat_transfer: {init: xfeat_thermal, descriptor_loss: dual_softmax, loss: {transfer: 1.0, descriptor: 1.0, detector: 0.0}, train: {freeze_batchnorm: true}}
 
 evaluate:
   seed: 0
