@@ -9,3 +9,4 @@ workers: 0
 processes: 1
 patience: 0
 val_batches: 0
+freeze_batchnorm: false

@@ -1,0 +1,12 @@
+seed: 0
+epochs: 2
+batch_size: 8
+lr: 0.0001
+device: auto
+amp: none
+channels_last: true
+workers: 0
+processes: 1
+patience: 0
+val_batches: 0
+freeze_batchnorm: true
