@@ -37,14 +37,9 @@ from xspec.params import load_params
 from xspec.registration.interface import build_pipelines
 from xspec.registration.pipelines import DifferentiablePipeline
 from xspec.training.losses import (
-    descriptor_loss,
-    detector_loss,
-    dual_softmax_loss,
-    keypoint_class_weights,
     transfer_loss,
-    valid_cells,
 )
-from xspec.training.pretrain import forward_pair
+from xspec.training.pretrain import DirectLosses, forward_pair
 
 
 def trainable(model: XFeatBackbone, which: str) -> list[torch.nn.Parameter]:
@@ -63,30 +58,17 @@ def trainable(model: XFeatBackbone, which: str) -> list[torch.nn.Parameter]:
     return keep
 
 
-def losses(model, batch, args, class_weights, pipeline):
+def losses(model, batch, args, direct: DirectLosses, pipeline):
+    """The training loss of one batch: the library's detector and descriptor losses (those of
+    the pretrain and finetune stages), weighted by --det and --desc-weight, plus --transfer
+    times the transfer loss on the differentiable pipeline's estimate."""
     out = forward_pair(model, batch)
-    vs, vt = valid_cells(batch["source_valid"]), valid_cells(batch["target_valid"])
-    gt = batch["homography"].float()
-    parts = {}
-    total = out["logits_s"].new_zeros(())
-    if args.det > 0:
-        parts["detector"] = detector_loss(
-            torch.cat([out["logits_s"], out["logits_t"]]),
-            torch.cat([batch["source_labels"], batch["target_labels"]]),
-            torch.cat([vs, vt]),
-            class_weights,
-        )
-        total = total + args.det * parts["detector"]
-    if args.desc == "hinge":
-        parts["descriptor"] = descriptor_loss(out["desc_s"], out["desc_t"], gt, vs, vt)
-    elif args.desc == "dual_softmax":
-        parts["descriptor"] = dual_softmax_loss(
-            out["desc_s"], out["desc_t"], gt, vs, vt, args.temperature
-        )
-    if "descriptor" in parts:
-        total = total + args.desc_weight * parts["descriptor"]
+    det, desc = direct(out, batch)
+    total = args.det * det + args.desc_weight * desc
+    parts = {"detector": det, "descriptor": desc}
     if args.transfer > 0:
         size = tuple(batch["source"].shape[-2:])
+        gt = batch["homography"].float()
         src = {"logits": out["logits_s"], "descriptors": out["desc_s"]}
         tgt = {"logits": out["logits_t"], "descriptors": out["desc_t"]}
         est = pipeline(src, tgt, size, gt)
@@ -132,7 +114,7 @@ def main() -> None:
     ap.add_argument("--lr", type=float, default=1e-4)
     ap.add_argument("--freeze-bn", action="store_true")
     ap.add_argument("--train", choices=["all", "descriptor"], default="all")
-    ap.add_argument("--desc", choices=["hinge", "dual_softmax", "none"], default="dual_softmax")
+    ap.add_argument("--desc", choices=["hinge", "dual_softmax"], default="dual_softmax")
     ap.add_argument("--desc-weight", type=float, default=1.0)
     ap.add_argument("--temperature", type=float, default=0.1)
     ap.add_argument("--det", type=float, default=1.0)
@@ -174,10 +156,11 @@ def main() -> None:
         settings = settings.model_copy(update={"weighted": weighted})
     pipelines = build_pipelines(["classical", "weighted"], settings)
     diff = DifferentiablePipeline.from_params(params.finetune.pipeline)
-    w = params.loss.detector_weights
-    class_weights = (
-        keypoint_class_weights(w.keypoint, w.dustbin) if args.weighted_detector else None
+    descriptor = params.loss.descriptor.model_copy(update={"temperature": args.temperature})
+    params = params.model_copy(
+        update={"loss": params.loss.model_copy(update={"descriptor": descriptor})}
     )
+    direct = DirectLosses(params, args.weighted_detector, args.desc)
 
     torch.manual_seed(args.seed)
     model = XFeatBackbone() if args.init is None else load_model(args.init)
@@ -211,7 +194,7 @@ def main() -> None:
                 order = list(rng.permutation(len(train)))
             batch = default_collate([train[i] for i in order[: args.batch]])
             order = order[args.batch :]
-            total, parts = losses(model, batch, args, class_weights, diff)
+            total, parts = losses(model, batch, args, direct, diff)
             optimizer.zero_grad(set_to_none=True)
             total.backward()
             optimizer.step()
