@@ -346,3 +346,42 @@ def test_training_checkpoint_is_not_taken_for_weights(small_study: dict, tmp_pat
     _fit_to(params, small_study, tmp_path)
     with pytest.raises(CheckpointError, match="c.ckpt is a training checkpoint.*c.pt"):
         load_model(tmp_path / "c.ckpt")
+
+
+def test_zero_epochs_stage_writes_every_output_with_the_initial_weights(
+    study_copy: dict, tmp_path: Path
+) -> None:
+    """A variant with `train: {epochs: 0}`: the stage validates the initial network and writes
+    every output it declares (checkpoint, weights, dvclive metrics), the weights being the
+    initialisation's; running it again resumes the finished checkpoint and changes nothing."""
+    from xspec.training.pretrain import initial_network
+
+    raw = read_yaml(study_copy["params"])
+    raw["pretrain"]["variants"]["multipoint_w"]["train"] = {"epochs": 0}
+    params_path = tmp_path / "params.yaml"
+    params_path.write_text(yaml.safe_dump(raw))
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    _run_stage(params_path, run_dir)
+    for out in ("model.ckpt", "model.pt", "live/metrics.json"):
+        assert (run_dir / out).is_file(), out
+    params = load_params(params_path)
+    torch.manual_seed(params.pretrain.train.seed)
+    initial = initial_network(params, "multipoint_w").state_dict()
+    trained = _weights(run_dir / "model.pt")
+    assert trained.keys() == initial.keys()
+    assert all(torch.equal(trained[k], v) for k, v in initial.items())
+    state = torch.load(run_dir / "model.ckpt", weights_only=False)["state"]
+    assert state["finished"] and (state["epoch"], state["step"]) == (0, 0)
+    assert [r["epoch"] for r in state["history"]] == [0]
+
+    logs = {p: (run_dir / p).read_text() for p in ("live/metrics.json", *_tsv(run_dir))}
+    (run_dir / "model.pt").unlink()
+    shutil.rmtree(run_dir / "live")  # as DVC deletes a stage's outputs before it reruns it
+    again = _run_stage(params_path, run_dir)
+    assert f"resuming {run_dir / 'model.ckpt'} finished" in again.stdout
+    assert {p: (run_dir / p).read_text() for p in logs} == logs
+    resumed = _weights(run_dir / "model.pt")
+    assert all(torch.equal(resumed[k], v) for k, v in initial.items())
+    state = torch.load(run_dir / "model.ckpt", weights_only=False)["state"]
+    assert [r["epoch"] for r in state["history"]] == [0]

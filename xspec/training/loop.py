@@ -1,12 +1,13 @@
 """One training loop for pretraining and fine-tuning.
 
 Adam; a checkpoint (model, optimiser, epoch, RNG states, early-stopping state) written atomically
-after every epoch; an interrupted run resumes from it and ends with the same weights as an
-uninterrupted one on CPU, because every random draw is a function of (seed, epoch, index): the
-data order by :class:`~xspec.training.sampler.EpochSampler`, the pairs by the dataset's
-``set_epoch``. dvclive logs the losses per step and the validation metrics per epoch. With
-``WORLD_SIZE > 1`` (torchrun) the model is wrapped in DistributedDataParallel and each process
-takes its share of every global batch.
+after every epoch, and once by a run of 0 epochs, whose result is the initial network; an
+interrupted run resumes from it and ends with the same weights as an uninterrupted one on CPU,
+because every random draw is a function of (seed, epoch, index): the data order by
+:class:`~xspec.training.sampler.EpochSampler`, the pairs by the dataset's ``set_epoch``. dvclive
+logs the losses per step and the validation metrics per epoch. With ``WORLD_SIZE > 1``
+(torchrun) the model is wrapped in DistributedDataParallel and each process takes its share of
+every global batch.
 
 The parts, a module each: ``device`` (device, AMP), ``distributed`` (torchrun, DDP),
 ``sampler`` (data order), ``checkpoint`` (save, resume), ``live`` (dvclive logs),
@@ -91,7 +92,9 @@ def fit(
             ``params.patience`` > 0, and the best weights); None: the losses only, judged by
             ``val/total``, minimised.
     Returns:
-        What was trained; the model holds the final weights (also in the checkpoint).
+        What was trained; the model holds the final weights (also in the checkpoint). With
+        ``params.epochs`` 0 that is the initial network, validated once, and the run writes
+        every file a trained one does.
     """
     validation = Validation() if validation is None else validation
     device = resolve_device(params.device)
@@ -106,7 +109,7 @@ def fit(
     resumed = try_resume(run.checkpoint, model, optimizer, run_id)
     state = resumed.state if resumed else TrainState()
     kept = resumed.best if resumed else None  # the weights of the best epoch so far
-    if state.epoch and ddp.main:
+    if resumed is not None and ddp.main:
         done = "finished" if state.finished else f"after epoch {state.epoch} (step {state.step})"
         print(f"resuming {run.checkpoint} {done}")
     train_model = model
@@ -129,7 +132,7 @@ def fit(
         if validation.monitor.update(state, record) and best is not None:
             kept = {k: v.detach().cpu().clone() for k, v in unwrap(model).state_dict().items()}
 
-    if state.epoch == 0 and state.step == 0:
+    if not state.history:
         # The untrained network's validation numbers: the reference every epoch is judged by.
         record = {
             "epoch": 0,
@@ -175,6 +178,10 @@ def fit(
                 f"early stop: {validation.monitor.name} did not improve for {params.patience} "
                 "epochs"
             )
+    if not state.finished:  # epochs 0: the untrained network is the result
+        state.finished = True
+        if ddp.main:
+            save_checkpoint(run.checkpoint, model, optimizer, state, run_id, kept)
     log.end()
     if best is not None and kept is not None:  # only a finished run writes its kept weights
         save_state(best, unwrap(model).config, kept)
