@@ -17,6 +17,7 @@ import pytest
 import torch
 import yaml
 
+from xspec.data.generate import generate_dataset, generate_test_set
 from xspec.data.hdf5 import check_image_file, read_attrs
 from xspec.data.split import Split, Subset, write_split
 from xspec.evaluation.predict import read_header, read_predictions
@@ -24,7 +25,7 @@ from xspec.evaluation.protocol import protocol_pairs
 from xspec.evaluation.results import ResultsError, build_database, open_database
 from xspec.model.io import save_weights
 from xspec.model.network import MultiPoint
-from xspec.params import load_params
+from xspec.params import FlightParams, SynthesizeParams, load_params
 from xspec.report.tables import load_paper, render_report
 
 from .conftest import ROOT, tiny_params
@@ -49,25 +50,15 @@ def _stage(name: str, *args: str, cwd: Path) -> str:
     return out.stdout
 
 
-def _render(call: str) -> None:
-    """Run ``call`` (Python, with xspec.data.generate and xspec.params imported) in a fresh
-    process: its process pool must not fork this one, where torch's and DuckDB's threads may
-    hold locks."""
-    code = "from xspec.data.generate import *\nfrom xspec.params import *\n" + call
-    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
-    assert out.returncode == 0, out.stderr
-
-
 def test_rendered_as_synthesize_renders_its_test_flights(tmp_path: Path) -> None:
     """generate_test_set writes the bytes generate_dataset writes for the same test flights."""
-    _render(
-        "flights = [FlightParams(name='a', hour=9.0, split='train', pairs=1),\n"
-        "           FlightParams(name='b', hour=21.0, split='test', pairs=2, haze=0.3)]\n"
-        "generate_dataset(SynthesizeParams(seed=5, height=32, width=40, flights=flights),\n"
-        f"                 {str(tmp_path / 'full')!r}, workers=1)\n"
-        f"assert generate_test_set(5, 32, 40, flights, {str(tmp_path / 'second')!r},\n"
-        "                         workers=1)['test_pairs'] == 2\n"
-    )
+    flights = [
+        FlightParams(name="a", hour=9.0, split="train", pairs=1),
+        FlightParams(name="b", hour=21.0, split="test", pairs=2, haze=0.3),
+    ]
+    synthesize = SynthesizeParams(seed=5, height=32, width=40, flights=flights)
+    generate_dataset(synthesize, tmp_path / "full", workers=1)
+    assert generate_test_set(5, 32, 40, flights, tmp_path / "second", workers=1)["test_pairs"] == 2
     assert sorted(p.name for p in (tmp_path / "second").iterdir()) == [
         "test.hdf5", "test_labels.hdf5"
     ]  # fmt: skip
@@ -108,11 +99,8 @@ def test_stage_renders_the_second_test_set(study: dict) -> None:
     flights = {a["flight"] for a in read_attrs(data / "test.hdf5").values()}
     assert flights == {"s01_dawn", "s02_dusk"}
     second, synth = params.second_test, params.synthesize
-    flights = [f.model_dump() for f in second.flights]
-    _render(
-        f"flights = [FlightParams(**f) for f in {flights!r}]\n"
-        f"generate_test_set({second.seed}, {synth.height}, {synth.width}, flights, "
-        f"{str(root / 'again')!r}, workers=1)\n"
+    generate_test_set(
+        second.seed, synth.height, synth.width, second.flights, root / "again", workers=1
     )
     for name in ("test.hdf5", "test_labels.hdf5"):  # byte-reproducible
         assert _md5(root / "again" / name) == _md5(data / name)

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import yaml
 
+from xspec.data.generate import generate_dataset
 from xspec.data.synthetic import (
     FlightConditions,
     RenderedPair,
@@ -519,10 +520,12 @@ def emulation_env(mode: str) -> dict[str, str]:
 
 
 _CHILD = """
-import hashlib, json, runpy, sys
+import hashlib, json, multiprocessing, runpy, sys
+from concurrent.futures import ProcessPoolExecutor
 import cv2
 if sys.argv[1] == "noopt":
     cv2.setUseOptimized(False)
+    multiprocessing.set_forkserver_preload(["tests.opencv_noopt"])  # the stage's workers' too
 import numpy as np
 try:
     from numpy._core._multiarray_umath import __cpu_features__
@@ -540,8 +543,10 @@ try:
     runpy.run_path(STAGE, run_name="__main__")
 except SystemExit as stop:
     assert not stop.code, stop.code
-# The OpenCV call behind issue 14 (IPP's cubic resize), as a witness of the emulation. After the
-# stage: OpenCV's worker threads must not exist when the stage forks its worker processes.
+# A process started as the stage's render workers were (the same forkserver).
+with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("forkserver")) as pool:
+    features["worker_optimized"] = pool.submit(cv2.useOptimized).result()
+# The OpenCV call behind issue 14 (IPP's cubic resize), as a witness of the emulation.
 cubic = hashlib.md5()
 for seed in range(20):
     c = np.random.default_rng(seed).standard_normal((14, 18)).astype(np.float32)
@@ -577,33 +582,11 @@ def params(tmp_path_factory) -> Path:
     return path
 
 
-def _generate_in_child(params: Path, out: Path, workers: int) -> None:
-    """``generate_dataset`` in a fresh interpreter. Its process pool forks; a fork of a pytest
-    process whose earlier tests started OpenCV, OpenBLAS or DuckDB threads can deadlock in the
-    child (seen after test_results and test_report), which a fresh process cannot."""
-    code = (
-        "import sys\n"
-        "from xspec.data.generate import generate_dataset\n"
-        "from xspec.params import load_params\n"
-        "generate_dataset(load_params(sys.argv[1]).synthesize, sys.argv[2], "
-        "workers=int(sys.argv[3]))\n"
-    )
-    run = subprocess.run(
-        [sys.executable, "-c", code, str(params), str(out), str(workers)],
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-        capture_output=True,
-        text=True,
-        timeout=300,
-    )
-    assert run.returncode == 0, run.stderr[-3000:]
-
-
 @pytest.fixture(scope="module")
 def native(params: Path, tmp_path_factory) -> dict[str, str]:
-    """The md5 of each file the synthesize stage writes for ``params``, rendered natively (by
-    ``generate_dataset`` in a child process, see :func:`_generate_in_child`)."""
+    """The md5 of each file the synthesize stage writes for ``params``, rendered natively."""
     out = tmp_path_factory.mktemp("native") / "synthetic"
-    _generate_in_child(params, out, workers=1)
+    generate_dataset(load_params(params).synthesize, out, workers=1)
     return _md5s(out)
 
 
@@ -613,7 +596,7 @@ class TestReproducible:
     that run as on other CPUs."""
 
     def test_render_twice_same_bytes(self, params: Path, native: dict, tmp_path: Path) -> None:
-        _generate_in_child(params, tmp_path / "again", workers=2)
+        generate_dataset(load_params(params).synthesize, tmp_path / "again", workers=2)
         assert _md5s(tmp_path / "again") == native
         assert len(native) == 4
 
@@ -629,6 +612,7 @@ class TestReproducible:
             assert "AVX2" not in features["opencv"] and "X86_V3" not in features["numpy"]
         if mode == "noopt":
             assert not features["optimized"] and features["ipp"] == "off"
+            assert not features["worker_optimized"]
         assert report["md5"] == native
 
     def test_emulation_reaches_opencv(self, params: Path, tmp_path: Path) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import os
 import shutil
 from collections.abc import Iterator, Sequence
@@ -24,6 +25,13 @@ def flights_from_params(params: SynthesizeParams) -> list[FlightConditions]:
 
 def _conditions(flights: Sequence[FlightParams]) -> list[FlightConditions]:
     return [FlightConditions(**f.model_dump()) for f in flights]
+
+
+def _pool_context() -> multiprocessing.context.BaseContext:
+    """Worker processes that start from a fresh interpreter: a fork of a process whose OpenCV,
+    OpenBLAS, DuckDB or torch threads hold a lock can deadlock in the child."""
+    methods = multiprocessing.get_all_start_methods()
+    return multiprocessing.get_context("forkserver" if "forkserver" in methods else "spawn")
 
 
 def _render(job: tuple[int, FlightConditions, int, int, int]) -> RenderedPair:
@@ -97,7 +105,7 @@ def _generate(
         "test": (FILE_NAMES["test_images"], FILE_NAMES["test_labels"]),
     }
     counts = {}
-    with ProcessPoolExecutor(workers) as pool:
+    with ProcessPoolExecutor(workers, mp_context=_pool_context()) as pool:
         for split in splits:
             images, labels = files[split]
             jobs = list(_jobs(seed, height, width, flights, split))
