@@ -97,7 +97,8 @@ def sweep(tmp_path: Path, source_db: Path):
     with a stale database, one that predates the database, one whose database has an older
     schema and one that failed."""
     root = tmp_path / "repo"
-    (root / "reports").mkdir(parents=True)
+    (root / "reports/sql").mkdir(parents=True)
+    shutil.copy2(ROOT / "reports/sql/views.sql", root / "reports/sql/views.sql")
     _git(root, "init", "-q")
     base = _commit(root, 1.0, source_db)
     shutil.copy2(source_db, tmp_path / "workspace.duckdb")
@@ -193,12 +194,24 @@ def test_views_per_experiment_equal_each_database(sweep, tmp_path: Path) -> None
             assert ours == theirs and ours
 
 
+def test_collect_names_a_missing_views_file(sweep, tmp_path: Path) -> None:
+    from xspec.experiments import ExperimentsError
+
+    root, found, _ = sweep
+    (root / "reports/sql/views.sql").unlink()
+    out = tmp_path / "experiments.duckdb"
+    with pytest.raises(ExperimentsError, match=r"reports/sql/views.sql: the views' SQL file"):
+        collect(root, out, experiments=found)
+    assert not out.exists()
+
+
 def test_collect_twice_gives_the_same_content(sweep, tmp_path: Path) -> None:
     root, found, _ = sweep
     a, b = tmp_path / "a.duckdb", tmp_path / "b.duckdb"
     collect(root, a, experiments=found)
     collect(root, b, experiments=found)
-    for table in ("experiments", "params", "registration", "features", "matches", "methods"):
+    for table in ("experiments", "params", "registration", "features", "matches", "methods",
+                  "method_features", "method_success"):  # fmt: skip
         assert _rows(a, f"SELECT * FROM {table}") == _rows(b, f"SELECT * FROM {table}")
 
 

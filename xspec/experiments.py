@@ -36,8 +36,10 @@ The database (tables, one row per ...):
 - ``registration``, ``features``, ``matches``, ``methods``, ``runs``: the tables of
   ``results.duckdb`` (:mod:`xspec.evaluation.results`, same columns), each preceded by
   ``experiment`` and ``rev``.
-- views ``method_features`` and ``method_success``: those of ``reports/sql/views.sql`` per
-  experiment (``experiment`` first; ``eps`` from each experiment's own run).
+- ``method_features`` and ``method_success``: the views of that name of the project's
+  ``reports/sql/views.sql`` (their one definition, which the report stage creates in
+  ``results.duckdb``), computed on each loaded experiment's rows and stored as tables
+  (``experiment`` first; ``eps`` from each experiment's own run).
 
 Collecting twice gives the same content (rows in a fixed order, nothing time-dependent added);
 the file is written to a temporary name and moved into place.
@@ -68,64 +70,11 @@ LOCK = "dvc.lock"
 WORKSPACE = "workspace"
 TABLES = ("registration", "features", "matches", "methods", "runs")
 
-VIEWS = """
-CREATE VIEW method_features AS
-WITH ranked AS (
-    SELECT experiment, method, correct, correct_source, row_number() OVER w AS k,
-        sum(correct::INTEGER) OVER w AS hits_st, sum(correct_source::INTEGER) OVER w AS hits_ts
-    FROM matches
-    WINDOW w AS (PARTITION BY experiment, method ORDER BY distance, idx
-                 ROWS BETWEEN UNBOUNDED PRECEDING AND CURRENT ROW)
-),
-interpolated AS (
-    SELECT experiment, method, correct, correct_source,
-        max(hits_st / k) OVER v AS p_st, max(hits_ts / k) OVER v AS p_ts
-    FROM ranked
-    WINDOW v AS (PARTITION BY experiment, method ORDER BY k
-                 ROWS BETWEEN CURRENT ROW AND UNBOUNDED FOLLOWING)
-),
-area AS (
-    SELECT experiment, method, sum(CASE WHEN correct THEN p_st ELSE 0 END) AS area_st,
-        sum(CASE WHEN correct_source THEN p_ts ELSE 0 END) AS area_ts
-    FROM interpolated GROUP BY experiment, method
-),
-per_pair AS (
-    SELECT experiment, method, count(*) AS pairs, avg(n_keypoints) AS n_keypoints,
-        avg(repeatability) AS repeatability, avg(matching_score) AS matching_score,
-        avg(mma) AS mma, sum(n_gt_source) AS n_gt_st, sum(n_gt_target) AS n_gt_ts
-    FROM features GROUP BY experiment, method
-)
-SELECT experiment, method, pairs, n_keypoints, repeatability, matching_score, mma,
-    (coalesce(area_st / nullif(n_gt_st, 0), 0.0)
-        + coalesce(area_ts / nullif(n_gt_ts, 0), 0.0)) / 2 AS map
-FROM per_pair LEFT JOIN area USING (experiment, method);
-
-CREATE VIEW method_success AS
-WITH latest AS (
-    SELECT experiment, arg_max(params, created) AS params FROM runs GROUP BY experiment
-),
-eps AS (
-    SELECT experiment,
-        unnest(CAST(params -> '$.evaluate.thresholds.success_px' AS DOUBLE[])) AS eps
-    FROM latest
-),
-targets AS (
-    SELECT experiment, method, position, kind, unnest(pipelines) AS pipeline, not_run
-    FROM methods
-)
-SELECT
-    t.experiment, t.pipeline, t.method, t.kind, t.position, e.eps,
-    count(r.pair) AS pairs,
-    count_if(NOT r.failed AND r.ace < e.eps) AS successes,
-    CASE WHEN count(r.pair) > 0
-        THEN count_if(NOT r.failed AND r.ace < e.eps) / count(r.pair) END AS success,
-    t.not_run
-FROM targets t
-JOIN eps e ON e.experiment = t.experiment
-LEFT JOIN registration r
-    ON r.experiment = t.experiment AND r.method = t.method AND r.pipeline = t.pipeline
-GROUP BY t.experiment, t.pipeline, t.method, t.kind, t.position, e.eps, t.not_run;
-"""
+VIEWS_SQL = "reports/sql/views.sql"
+# The views of VIEWS_SQL this database holds per experiment; its others read tables it does not
+# collect (the second test set's, variants).
+VIEWS = ("method_features", "method_success")
+SCRATCH = "per_experiment"  # the schema VIEWS_SQL runs in while the database is built
 
 
 class ExperimentsError(UserError):
@@ -416,11 +365,54 @@ def _load(
         path.unlink()
 
 
+def _create_views(
+    con: duckdb.DuckDBPyConnection, views_sql: str, views: Path, experiments: Sequence[str]
+) -> None:
+    """The tables :data:`VIEWS`: those views of ``views_sql`` on each of ``experiments``' rows,
+    ``experiment`` first.
+
+    ``views_sql`` runs once, in the schema :data:`SCRATCH`, where each collected table is a view
+    of the rows of the one experiment named in ``SCRATCH.current`` and every other table of
+    ``SCHEMA`` is empty (DuckDB resolves a view's table names in the view's own schema).
+    """
+    own = con.execute("SELECT current_database()").fetchone()[0]
+    con.execute(f"CREATE SCHEMA {SCRATCH}")
+    con.execute(f'USE "{own}".{SCRATCH}')
+    con.execute(SCHEMA)
+    con.execute("CREATE TABLE current (experiment VARCHAR)")
+    for table in TABLES:
+        con.execute(f"DROP TABLE {table}")
+        con.execute(
+            f"CREATE VIEW {table} AS SELECT * EXCLUDE (experiment, rev) FROM "
+            f'"{own}".main.{table} WHERE experiment = (SELECT experiment FROM current)'
+        )
+    try:
+        con.execute(views_sql)
+    except duckdb.Error as err:
+        raise ExperimentsError(f"{views}: {err}") from err
+    con.execute(f'USE "{own}".main')
+    for view in VIEWS:
+        con.execute(
+            f"CREATE TABLE {view} AS SELECT ''::VARCHAR AS experiment, * FROM {SCRATCH}.{view} "
+            "LIMIT 0"
+        )
+    for name in experiments:
+        con.execute(f"DELETE FROM {SCRATCH}.current")
+        con.execute(f"INSERT INTO {SCRATCH}.current VALUES (?)", [name])
+        for view in VIEWS:
+            con.execute(
+                f"INSERT INTO {view} SELECT ? AS experiment, * FROM {SCRATCH}.{view} ORDER BY ALL",
+                [name],
+            )
+    con.execute(f"DROP SCHEMA {SCRATCH} CASCADE")
+
+
 def collect(
     root: str | Path,
     out: str | Path = "reports/experiments.duckdb",
     experiments: Sequence[Experiment] | None = None,
     all_commits: bool = False,
+    views: str | Path = VIEWS_SQL,
 ) -> list[tuple[str, bool, str | None]]:
     """Write the experiments database (module docstring) of the DVC project at ``root``.
 
@@ -429,12 +421,21 @@ def collect(
         out: the DuckDB file to (re)create, relative to ``root`` unless absolute.
         experiments: the experiments to read (default: :func:`list_experiments`).
         all_commits: list the experiments of every commit, not only HEAD's.
+        views: the SQL file of the views, as the report stage reads it, relative to ``root``
+            unless absolute.
 
     Returns:
         (experiment, loaded, reason) of every experiment, in the database's order.
+
+    Raises:
+        ExperimentsError: DVC or git failed, or the views' file is missing or fails.
     """
     root = Path(root)
     out = Path(out) if Path(out).is_absolute() else root / out
+    views = Path(views) if Path(views).is_absolute() else root / views
+    if not views.is_file():
+        raise ExperimentsError(f"{views}: the views' SQL file is missing")
+    views_sql = views.read_text()
     found = list(experiments) if experiments is not None else list_experiments(root, all_commits)
     names = _unique_names(found)
     flat = [flatten(e.params) for e in found]
@@ -488,7 +489,7 @@ def collect(
                     " AS p)",
                     [param_rows],
                 )
-            con.execute(VIEWS)
+            _create_views(con, views_sql, views, [s[0] for s in summary if s[1]])
         finally:
             con.close()
         os.replace(tmp_db, out)
