@@ -519,6 +519,19 @@ class ReportParams(Section):
     match_methods: Annotated[list[str], Field(min_length=1)] = ["sift", "transfer"]
 
 
+def _check_window(key: str, window: int, size: tuple[int, int], images: str) -> None:
+    """Raise unless the window of params key ``key`` divides ``size`` (H, W) of ``images``.
+
+    Raises:
+        ValueError: naming ``key``, its value and ``images``.
+    """
+    if size[0] % window or size[1] % window:
+        raise ValueError(
+            f"{key} = {window} must divide {images} (keypoints are extracted in non-overlapping "
+            "windows)"
+        )
+
+
 class Params(Section):
     """The whole ``params.yaml``."""
 
@@ -551,18 +564,18 @@ class Params(Section):
                 + (" (synthesize.height, synthesize.width)" if self.data.source == "synthetic"
                    else " of the MultiPoint data")
             )  # fmt: skip
-        window = self.finetune.pipeline.window
-        if crop[0] % window or crop[1] % window:
-            raise ValueError(
-                f"finetune.pipeline.window = {window} must divide augment.crop = {list(crop)} "
-                "(keypoints are extracted in non-overlapping windows)"
-            )
-        window = self.evaluate.weighted.window
-        if h % window or w % window:
-            raise ValueError(
-                f"evaluate.weighted.window = {window} must divide the {h} x {w} test images "
-                "(keypoints are extracted in non-overlapping windows)"
-            )
+        _check_window(
+            "finetune.pipeline.window",
+            self.finetune.pipeline.window,
+            crop,
+            f"augment.crop = {list(crop)}",
+        )
+        _check_window(
+            "evaluate.weighted.window",
+            self.evaluate.weighted.window,
+            (h, w),
+            f"the {h} x {w} test images",
+        )
         return self
 
     @model_validator(mode="after")
@@ -586,12 +599,13 @@ class Params(Section):
             )
         # Rendered at the synthesized size whatever data.source is (with synthetic data
         # _sizes_fit has checked it).
-        h, w, window = self.synthesize.height, self.synthesize.width, self.evaluate.weighted.window
-        if h % window or w % window:
-            raise ValueError(
-                f"evaluate.weighted.window = {window} must divide the {h} x {w} images of the "
-                "second test set (synthesize.height, synthesize.width)"
-            )
+        h, w = self.synthesize.height, self.synthesize.width
+        _check_window(
+            "evaluate.weighted.window",
+            self.evaluate.weighted.window,
+            (h, w),
+            f"the {h} x {w} images of the second test set (synthesize.height, synthesize.width)",
+        )
         return self
 
     @model_validator(mode="after")
