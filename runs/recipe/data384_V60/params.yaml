@@ -1,0 +1,26 @@
+name: data384_V60
+params: params.yaml
+split: splitB.json
+steps: 600
+eval_every: 150
+batch: 8
+lr: 0.0003
+freeze_bn: true
+train: all
+desc: dual_softmax
+desc_weight: 1.0
+temperature: 0.1
+det: 0.0
+weighted_detector: false
+transfer: 0.0
+rotation: 0.785
+no_photometric: false
+top_k: 4096
+reliability: true
+threshold: 0.0
+nms_radius: 2
+ransac_threshold:
+rotation_search: true
+val_pairs: 60
+seed: 0
+init:
