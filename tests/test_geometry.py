@@ -78,11 +78,17 @@ class TestApplyHomography:
         assert apply_homography(h[0], p[0]).shape == (7, 3)
 
     def test_shared_points_equal_the_batched_product(self) -> None:
+        # Equal up to the rounding of a 3-term dot product, not bit for bit: which BLAS kernel
+        # runs each layout, and in which order it sums, depends on the CPU (a Xeon with AVX-512
+        # gave equal bits, a Zen 2 EPYC with AVX2 did not). Each result is within 3 eps of the
+        # exact sum |h| . |(x, y, 1)|, so two of them are within 6 eps of each other.
         for dtype in (torch.float32, DOUBLE):
             h, p = _homography(16).to(dtype), _points(1, 300)[0].to(dtype)
             shared = apply_homography(h, p)
             batched = apply_homography(h, p.expand(16, -1, -1))
-            assert torch.equal(shared, batched)
+            bound = 6 * torch.finfo(dtype).eps * apply_homography(h.abs(), p.abs())
+            assert shared.shape == batched.shape == (16, 300, 3)
+            assert ((shared - batched).abs() <= bound).all()
 
     def test_gradcheck(self) -> None:
         h = _homography(2).requires_grad_()
