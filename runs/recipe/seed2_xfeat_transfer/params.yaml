@@ -1,0 +1,26 @@
+name: seed2_xfeat_transfer
+params: params.yaml
+split: splitA.json
+steps: 0
+eval_every: 100
+batch: 8
+lr: 0.0001
+freeze_bn: false
+train: all
+desc: dual_softmax
+desc_weight: 1.0
+temperature: 0.1
+det: 0.0
+weighted_detector: false
+transfer: 0.0
+rotation:
+no_photometric: false
+top_k: 4096
+reliability: true
+threshold: 0.0
+nms_radius: 2
+ransac_threshold:
+rotation_search: true
+val_pairs: 60
+seed: 0
+init: /work/exp/seeds/s2/xfeat_transfer/m.pt
