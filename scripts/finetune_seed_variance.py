@@ -25,14 +25,12 @@ import sys
 from pathlib import Path
 
 import yaml
+from more_data_experiment import EVALUATION  # scripts/ is on sys.path
 
 from xspec.params import load_params
 
 SCRIPTS = Path(__file__).resolve().parent
-EVALUATION = (
-    "--steps 0 --split splitA.json --desc dual_softmax --det 0 --rotation-search --top-k 4096 "
-    "--nms-radius 2 --reliability"
-)
+STEP_ZERO = f"--steps 0 --split splitA.json {EVALUATION}"  # splitA: see more_data_experiment
 
 
 def finetune(study: Path, variant: str, seed: int, out: Path) -> Path:
@@ -58,7 +56,7 @@ def evaluate(val_root: Path, name: str, weights: Path, val_pairs: int) -> dict:
     """The recipe script's step-0 evaluation of ``weights``; returns its record."""
     cmd = [
         sys.executable, str(SCRIPTS / "xfeat_recipe.py"), "--name", name,
-        "--init", str(weights.resolve()), "--val-pairs", str(val_pairs), *EVALUATION.split(),
+        "--init", str(weights.resolve()), "--val-pairs", str(val_pairs), *STEP_ZERO.split(),
     ]  # fmt: skip
     subprocess.run(cmd, cwd=val_root, check=True, stdout=subprocess.DEVNULL)
     summary = json.loads((val_root / "runs/recipe" / name / "summary.json").read_text())

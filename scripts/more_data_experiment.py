@@ -37,9 +37,12 @@ from xspec.data.split import build_split, read_split, write_split
 from xspec.params import validate_params
 
 DEFAULT_PAIRS = 32  # synthesize.flights[*].pairs of the default training flights
+# The evaluation of the study's XFeat methods (rotation search, XFeat-like classical keypoints)
+# and the study's training recipe for pretrain@xfeat_thermal, as scripts/xfeat_recipe.py flags.
+EVALUATION = "--rotation-search --top-k 4096 --nms-radius 2 --reliability"
 RECIPE = (
-    "--desc dual_softmax --det 0 --lr 3e-4 --freeze-bn --rotation 0.785 --rotation-search "
-    "--top-k 4096 --nms-radius 2 --reliability --eval-every 150"
+    "--desc dual_softmax --det 0 --lr 3e-4 --freeze-bn --rotation 0.785 --eval-every 150 "
+    + EVALUATION
 )
 SCRIPT = Path(__file__).resolve().parent / "xfeat_recipe.py"
 
