@@ -159,7 +159,13 @@ evaluate:
     max_iters: 2000
     seed: 0
   weighted:
-    temperature: 0.01
+    # Soft matching at test time: tau 0.001, not training's 0.01. With 5120 keypoints per
+    # 512x640 image (1200 per training crop) the softmax at 0.01 leaves mass on many targets,
+    # and their mean pulls each pseudo-target toward the image's centre: a contracted
+    # homography that RANSAC accepts at 10-20 px. Measured on 32 validation pairs, four XFeat
+    # networks: 24 -> 34 successes of 128 at 10 px (14 pairs gained, 4 lost); 0.0003 is worse
+    # (README, "Why the weighted pipeline fails a pair"; scripts/weighted_failures.py).
+    temperature: 0.001
     window: 8
     # 6 px, not the training crops' 3 px: the crops have the test images' pixel scale, so the
     # choice is measured, not scaled (README, "XFeat backbone": 3 / 6 / 12 px on validation).
