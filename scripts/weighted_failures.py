@@ -37,7 +37,7 @@ from xspec.methods.learned import Learned
 from xspec.params import load_params
 from xspec.registration.estimate import weighted_dlt
 from xspec.registration.extract import extract_keypoints
-from xspec.registration.match import _standardise
+from xspec.registration.match import zncc
 from xspec.registration.pipelines import WeightedPipeline, extract_and_match
 from xspec.registration.ransac import weighted_ransac_batch
 
@@ -47,13 +47,11 @@ SCHEMES = ("paper", "paper_10k", "peak", "mutual", "mutual_peak")
 def confidences(kp, tgt_kp, temperature: float):
     """Per source keypoint: the peak of its soft-matching distribution (B, N) and whether its
     most similar target keypoint has it as its most similar source keypoint (B, N) bool."""
-    a = _standardise(kp.descriptors)[0]
-    b = _standardise(tgt_kp.descriptors)[0]
-    sim = a @ b.T  # (N, M)
+    sim = zncc(kp.descriptors, tgt_kp.descriptors)[0]  # (N, M)
     peak = (sim / temperature).softmax(dim=-1).amax(dim=-1)
     fwd = sim.argmax(dim=1)
     back = sim.argmax(dim=0)
-    mutual = back[fwd] == torch.arange(len(a))
+    mutual = back[fwd] == torch.arange(len(sim))
     return peak[None], mutual[None]
 
 
