@@ -23,6 +23,7 @@ Prints one line per pair and, per scheme, how many pairs fall in each class. The
 from __future__ import annotations
 
 import argparse
+import copy
 from collections import Counter
 
 import numpy as np
@@ -39,9 +40,9 @@ from xspec.registration.estimate import weighted_dlt
 from xspec.registration.extract import extract_keypoints
 from xspec.registration.match import zncc
 from xspec.registration.pipelines import WeightedPipeline, extract_and_match
-from xspec.registration.ransac import weighted_ransac_batch
 
 SCHEMES = ("paper", "paper_10k", "peak", "mutual", "mutual_peak")
+CONFIDENCE_SCHEMES = {"peak", "mutual", "mutual_peak"}  # those that need confidences()
 
 
 def confidences(kp, tgt_kp, temperature: float):
@@ -77,40 +78,41 @@ def _scheme_weights(name: str, w, peak, mutual):
 def turn_report(
     core: WeightedPipeline, src, tgt, size, target_size, truth: np.ndarray, schemes: list[str]
 ) -> dict:
-    """Each sampling scheme and its oracle on one rotated source; ``truth`` maps it to the
-    target. Scheme -> inliers, ACE, true inliers (count, share of the sampling weight), oracle
-    ACE."""
-    out = {}
+    """Each sampling scheme and the oracle on one rotated source; ``truth`` maps it to the
+    target. Scheme -> inliers, ACE, true inliers (count among the sampled matches, share of the
+    sampling weight), oracle ACE."""
     with torch.no_grad():
         kp, m = extract_and_match(src.dense, tgt.dense, size, core.temperature, core.window,
                                   target_size)  # fmt: skip
-        tgt_kp = extract_keypoints(tgt.dense["logits"], tgt.dense["descriptors"], core.window)
-        peak, mutual = confidences(kp, tgt_kp, core.temperature)
+        if set(schemes) & CONFIDENCE_SCHEMES:
+            tgt_kp = extract_keypoints(tgt.dense["logits"], tgt.dense["descriptors"], core.window)
+            peak, mutual = confidences(kp, tgt_kp, core.temperature)
+        else:
+            peak = mutual = None
         gt = torch.from_numpy(truth).to(kp.points)[None]
-        err = (transform_points(gt, kp.points) - m.points).norm(dim=-1)
-        true = err < core.ransac_threshold
+        true = (transform_points(gt, kp.points) - m.points).norm(dim=-1) < core.ransac_threshold
         base = kp.scores * m.scores * m.match_scores
+        oracle, oracle_ok = weighted_dlt(kp.points, m.points, base * true)
+        oracle_ace = pair_ace(
+            oracle[0].double().numpy() if bool(oracle_ok[0]) and int(true.sum()) >= 4 else None,
+            truth,
+            size,
+        )
+        out = {}
         for name in schemes:
             w = scheme_weights(name, base, peak, mutual)
-            _, inliers, ransac_ok, _ = weighted_ransac_batch(
-                kp.points, m.points, w, core.ransac_threshold, core.confidence,
-                10000 if name == "paper_10k" else core.max_iters, core.seed,
-                core.batch_hypotheses,
-            )  # fmt: skip
-            # The scheme changes the sampling only: the final DLT is the paper's, s_K s_K s_M
-            # of every inlier.
-            h, ok = weighted_dlt(kp.points, m.points, base * inliers)
-            ok = bool(ok[0] & ransac_ok[0])
-            oracle, oracle_ok = weighted_dlt(kp.points, m.points, base * true)
-            oracle_ok = bool(oracle_ok[0]) and int(true.sum()) >= 4
+            pipeline = copy.copy(core)
+            if name == "paper_10k":
+                pipeline.max_iters = 10000
+            # The scheme changes the sampling only: the final DLT is the paper's.
+            est = pipeline.estimate(kp, m, w)
+            ok = bool(est.ok[0])
             out[name] = {
-                "inliers": int(inliers[0].sum()) if ok else -1,
-                "ace": pair_ace(h[0].double().numpy() if ok else None, truth, size),
+                "inliers": int(est.inliers[0].sum()) if ok else -1,
+                "ace": pair_ace(est.homography[0].double().numpy() if ok else None, truth, size),
                 "true": int((true & (w > 0)).sum()),
                 "true_weight": float((w * true).sum() / w.sum().clamp_min(1e-30)),
-                "oracle_ace": pair_ace(
-                    oracle[0].double().numpy() if oracle_ok else None, truth, size
-                ),  # fmt: skip
+                "oracle_ace": oracle_ace,
             }
     return out
 

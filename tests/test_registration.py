@@ -740,6 +740,26 @@ class TestPipelines:
         assert est.inliers.sum() >= 12
         assert mean_corner_error(est.homography, h, self.size).item() < 1.0
 
+    def test_weighted_estimate_with_other_sampling_weights(self) -> None:
+        src_out, tgt_out, h = _synthetic_pair(self.size)
+        pipeline = WeightedPipeline(seed=0)
+        src, matches = extract_and_match(src_out, tgt_out, self.size)
+        full = pipeline(src_out, tgt_out, self.size)
+        default = pipeline.estimate(src, matches)
+        assert torch.equal(default.homography, full.homography)
+        assert torch.equal(default.inliers, full.inliers)
+        # Half of the true matches never sampled: the DLT still weighs every inlier with
+        # s_K s_K s_M, whatever the sampling weights.
+        scores = src.scores * matches.scores * matches.match_scores
+        unsampled = full.inliers[0].nonzero().flatten()[::2]
+        sampling = scores.clone()
+        sampling[0, unsampled] = 0.0
+        est = pipeline.estimate(src, matches, sampling)
+        assert est.ok.all()
+        assert torch.equal(est.weights, scores * est.inliers)
+        assert (est.inliers[0, unsampled] > 0).all()
+        assert mean_corner_error(est.homography, h, self.size).item() < 1.0
+
     def test_size_mismatch(self) -> None:
         src_out, tgt_out, h = _synthetic_pair(self.size)
         with pytest.raises(ValueError, match="image_size"):

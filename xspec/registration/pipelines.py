@@ -193,19 +193,28 @@ class WeightedPipeline:
         src, matches = extract_and_match(
             src_out, tgt_out, image_size, self.temperature, self.window, target_size
         )
-        sample_weights = src.scores * matches.scores * matches.match_scores
+        return self.estimate(src, matches)
+
+    @torch.no_grad()
+    def estimate(
+        self, src: Keypoints, matches: Matches, sample_weights: Tensor | None = None
+    ) -> BatchEstimate:
+        """RANSAC on the soft matches, its minimal samples drawn in proportion to
+        ``sample_weights`` ((B, N); None: s_K s_K s_M, the paper's), then the weighted DLT of its
+        inliers with weights s_K s_K s_M."""
+        scores = src.scores * matches.scores * matches.match_scores
         _, inliers, ransac_ok, _ = weighted_ransac_batch(
             src.points,
             matches.points,
-            sample_weights,
+            scores if sample_weights is None else sample_weights,
             self.ransac_threshold,
             self.confidence,
             self.max_iters,
             self.seed,
             self.batch_hypotheses,
         )
-        s_i = inliers.to(sample_weights.dtype)
-        weights = sample_weights * s_i
+        s_i = inliers.to(scores.dtype)
+        weights = scores * s_i
         homography, ok = weighted_dlt(src.points, matches.points, weights)
         ok = ok & ransac_ok
         eye = torch.eye(3, dtype=homography.dtype, device=homography.device)
