@@ -9,15 +9,21 @@ weighted DLT of those alone. A pair the pipeline fails is then one of
 - ``ransac``: the oracle succeeds on the turn nearest the truth, RANSAC does not;
 - ``matches``: even the oracle fails (too few or too biased true inliers).
 
-``--schemes`` also tries other RANSAC sampling weights on the same matches (the final DLT stays
-the paper's, s_K s_K s_M of the inliers): ``paper_10k`` (10000 hypotheses), ``peak`` (times the
-peak of each soft-matching distribution), ``mutual`` (mutual nearest neighbours only),
-``mutual_peak``. ``--temperature`` overrides the soft matching's tau.
+``--schemes`` also tries other RANSAC sampling weights on the same matches (the weights of the
+local optimisation and of the final DLT stay the paper's, s_K s_K s_M): ``paper`` (s_K s_K
+s_M), ``paper_10k`` (10000 hypotheses), ``peak`` (times the peak of each soft-matching
+distribution), ``mutual`` (mutual nearest neighbours only), ``mutual_peak``, ``sm32`` (s_M^32),
+``sm_exp`` (exp(s_M / 0.02)), ``mutual_sm16``. A scheme is a single RANSAC unless it ends in
+``@<px>``: then a first RANSAC at that threshold runs first and the second samples only its
+inliers (``evaluate.weighted.ransac.wide_threshold``; the study's pipeline is ``paper@24``).
+``--temperature`` overrides the soft matching's tau.
 
-    python scripts/weighted_failures.py models/finetune/xfeat_frobenius.pt --temperature 0.001
+    python scripts/weighted_failures.py models/finetune/xfeat_frobenius.pt --schemes paper paper@24
 
-Prints one line per pair and, per scheme, how many pairs fall in each class. The README's
-"Why the weighted pipeline fails a pair" gives the runs that set ``evaluate.weighted``.
+Prints one line per pair and, per scheme, how many pairs fall in each class, with the inliers
+of the chosen turn's estimate, of the truth's turn estimate and of the oracle's homography. The
+README's "Why the weighted pipeline fails a pair" gives the runs that set
+``evaluate.weighted``.
 """
 
 from __future__ import annotations
@@ -41,8 +47,9 @@ from xspec.registration.extract import extract_keypoints
 from xspec.registration.match import zncc
 from xspec.registration.pipelines import WeightedPipeline, extract_and_match
 
-SCHEMES = ("paper", "paper_10k", "peak", "mutual", "mutual_peak")
-CONFIDENCE_SCHEMES = {"peak", "mutual", "mutual_peak"}  # those that need confidences()
+SCHEMES = ("paper", "paper_10k", "peak", "mutual", "mutual_peak", "sm32", "sm_exp", "mutual_sm16")
+SHARP_SM = 0.02  # sm_exp's temperature on s_M
+CONFIDENCE_SCHEMES = {"peak", "mutual", "mutual_peak", "mutual_sm16"}  # need confidences()
 
 
 def confidences(kp, tgt_kp, temperature: float):
@@ -56,14 +63,22 @@ def confidences(kp, tgt_kp, temperature: float):
     return peak[None], mutual[None]
 
 
-def scheme_weights(name: str, w, peak, mutual):
+def parse_scheme(name: str) -> tuple[str, float | None]:
+    """``<sampling>[@<px>]`` -> the sampling scheme and the wide first stage's threshold."""
+    sampling, _, wide = name.partition("@")
+    if sampling not in SCHEMES:
+        raise argparse.ArgumentTypeError(f"unknown sampling {sampling!r} in {name!r}")
+    return sampling, float(wide) if wide else None
+
+
+def scheme_weights(name: str, w, peak, mutual, sm):
     """The sampling weights of a scheme, scaled to a maximum of 1 (the DLT's floors are
     absolute)."""
-    w = _scheme_weights(name, w, peak, mutual)
+    w = _scheme_weights(name, w, peak, mutual, sm)
     return w / w.amax().clamp_min(1e-30)
 
 
-def _scheme_weights(name: str, w, peak, mutual):
+def _scheme_weights(name: str, w, peak, mutual, sm):
     if name in ("paper", "paper_10k"):
         return w
     if name == "peak":
@@ -72,6 +87,12 @@ def _scheme_weights(name: str, w, peak, mutual):
         return w * mutual
     if name == "mutual_peak":
         return w * mutual * peak
+    if name == "sm32":
+        return sm**32
+    if name == "sm_exp":
+        return torch.exp((sm - sm.amax()) / SHARP_SM)
+    if name == "mutual_sm16":
+        return mutual * sm**16
     raise ValueError(name)
 
 
@@ -84,7 +105,7 @@ def turn_report(
     with torch.no_grad():
         kp, m = extract_and_match(src.dense, tgt.dense, size, core.temperature, core.window,
                                   target_size)  # fmt: skip
-        if set(schemes) & CONFIDENCE_SCHEMES:
+        if {parse_scheme(n)[0] for n in schemes} & CONFIDENCE_SCHEMES:
             tgt_kp = extract_keypoints(tgt.dense["logits"], tgt.dense["descriptors"], core.window)
             peak, mutual = confidences(kp, tgt_kp, core.temperature)
         else:
@@ -93,15 +114,17 @@ def turn_report(
         true = (transform_points(gt, kp.points) - m.points).norm(dim=-1) < core.ransac_threshold
         base = kp.scores * m.scores * m.match_scores
         oracle, oracle_ok = weighted_dlt(kp.points, m.points, base * true)
-        oracle_ace = pair_ace(
-            oracle[0].double().numpy() if bool(oracle_ok[0]) and int(true.sum()) >= 4 else None,
-            truth,
-            size,
-        )
+        oracle_valid = bool(oracle_ok[0]) and int(true.sum()) >= 4
+        oracle_ace = pair_ace(oracle[0].double().numpy() if oracle_valid else None, truth, size)
+        # the oracle's consensus: what RANSAC's count would give it
+        oracle_err = (transform_points(oracle, kp.points) - m.points).norm(dim=-1)
+        oracle_inliers = int((oracle_err < core.ransac_threshold).sum()) if oracle_valid else -1
         out = {}
         for name in schemes:
-            w = scheme_weights(name, base, peak, mutual)
+            sampling, wide_px = parse_scheme(name)
+            w = scheme_weights(sampling, base, peak, mutual, m.match_scores)
             pipeline = copy.copy(core)
+            pipeline.wide_threshold = wide_px
             if name == "paper_10k":
                 pipeline.max_iters = 10000
             # The scheme changes the sampling only: the final DLT is the paper's.
@@ -113,6 +136,7 @@ def turn_report(
                 "true": int((true & (w > 0)).sum()),
                 "true_weight": float((w * true).sum() / w.sum().clamp_min(1e-30)),
                 "oracle_ace": oracle_ace,
+                "oracle_inliers": oracle_inliers,
             }
     return out
 
@@ -139,8 +163,13 @@ def main() -> None:
     ap.add_argument("--pairs", type=int, default=32)
     ap.add_argument("--success", type=float, default=10.0, help="px")
     ap.add_argument("--temperature", type=float, default=None, help="soft matching's tau")
-    ap.add_argument("--schemes", nargs="+", default=list(SCHEMES), choices=SCHEMES)
+    ap.add_argument("--schemes", nargs="+", default=list(SCHEMES), help=f"{SCHEMES}[@px]")
     args = ap.parse_args()
+    try:
+        for name in args.schemes:
+            parse_scheme(name)
+    except argparse.ArgumentTypeError as err:
+        ap.error(f"--schemes: {err}")
 
     params = load_params(args.params)
     s = params.evaluate.weighted
@@ -170,6 +199,7 @@ def main() -> None:
             line.append(
                 f"{name}: {c[:4]} {r['ace']:6.0f} true {b['true']:4d}"
                 f" ({b['true_weight']:.3f}) oracle {b['oracle_ace']:5.0f}"
+                f" inliers {r['inliers']:4d}/{b['inliers']:4d}/{b['oracle_inliers']:4d}"
             )
         print(" | ".join(line), flush=True)
     for name in args.schemes:

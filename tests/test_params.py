@@ -120,6 +120,13 @@ class TestErrors:
         raw["evaluate"]["methods"]["multipoint"]["options"] = {"threshold": "abc"}
         assert "learned: bad options ['threshold']" in self._error(tmp_path, raw)
 
+    def test_wide_ransac_threshold_must_be_wider(self, tmp_path: Path, raw: dict) -> None:
+        raw["evaluate"]["weighted"]["ransac"]["wide_threshold"] = 2.0
+        msg = self._error(tmp_path, raw)
+        assert "evaluate.weighted.ransac" in msg and "wide_threshold 2.0 must exceed" in msg, msg
+        raw["evaluate"]["weighted"]["ransac"]["wide_threshold"] = None
+        assert load_params(_write(tmp_path, raw)).evaluate.weighted.ransac.wide_threshold is None
+
     def test_rotation_search_is_a_bool(self, tmp_path: Path, raw: dict) -> None:
         raw["evaluate"]["methods"]["sift"]["rotation_search"] = "sometimes"
         assert "evaluate.methods.sift.rotation_search" in self._error(tmp_path, raw)

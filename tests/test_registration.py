@@ -26,6 +26,7 @@ from xspec.registration import (
     weighted_ransac,
     zncc,
 )
+from xspec.registration.match import Matches
 from xspec.registration.pipelines import extract_and_match
 from xspec.registration.ransac import (
     _triplet_check,
@@ -432,6 +433,24 @@ class TestWeightedRansac:
         assert (inliers == is_inlier).float().mean() > 0.95
         assert mean_corner_error(est[None], h[None], (240, 320)).item() < 1.0
 
+    def test_fit_weights_weigh_the_refits(self) -> None:
+        """Sampling weights on 4 noisy matches: as refit weights they let those 4 fix the model;
+        uniform ``fit_weights`` refit on all 400 inliers (1 px noise) instead."""
+        src, dst, _ = _outlier_trial(600, 400, seed=3)
+        dst[:4] += torch.tensor([[4.0, -4.0], [-4.0, 4.0], [4.0, 4.0], [-4.0, -4.0]], dtype=DOUBLE)
+        sampling = torch.full((600,), 1e-9, dtype=DOUBLE)
+        sampling[:4] = 1.0
+        fits = {"sampling": None, "uniform": torch.ones(600, dtype=DOUBLE)}
+        runs = {
+            name: weighted_ransac(
+                src, dst, sampling, 6.0, generator=torch.Generator().manual_seed(0), fit_weights=fit
+            )
+            for name, fit in fits.items()
+        }
+        assert all(r.ok for r in runs.values())
+        uniform, sampled = (_trial_ace(runs[k].homography) for k in ("uniform", "sampling"))
+        assert uniform < 1.0 < sampled, (uniform, sampled)
+
     def test_deterministic_for_a_seed(self) -> None:
         _, src, dst, _ = _ransac_problem()
         runs = [
@@ -759,6 +778,32 @@ class TestPipelines:
         assert torch.equal(est.weights, scores * est.inliers)
         assert (est.inliers[0, unsampled] > 0).all()
         assert mean_corner_error(est.homography, h, self.size).item() < 1.0
+
+    def test_wide_first_stage_finds_noisy_inliers(self) -> None:
+        """200 of 3000 matches near the truth (4 px noise), the rest uniform: at 6 px a single
+        RANSAC of 2000 hypotheses misses the model on some seeds, a first stage at 24 px (where
+        most of the 200 count) finds the basin and the 6 px stage then samples its inliers."""
+        h = _homography().float()
+        single, wide = [], []
+        for seed in range(4):
+            rng = np.random.default_rng(seed)
+            src = rng.uniform(0, [640, 512], (3000, 2))
+            dst = rng.uniform(0, [640, 512], (3000, 2))
+            exact = transform_points(h.double()[None], torch.from_numpy(src[None, :200]))[0]
+            dst[:200] = exact.numpy() + rng.normal(0, 4.0, (200, 2))
+            ones = torch.ones(1, 3000)
+            kp = Keypoints(torch.from_numpy(src).float()[None], ones, torch.zeros(1, 3000, 1))
+            matches = Matches(torch.from_numpy(dst).float()[None], ones, kp.descriptors, ones)
+            for errors, pipeline in (
+                (single, WeightedPipeline(ransac_threshold=6.0)),
+                (wide, WeightedPipeline(ransac_threshold=6.0, wide_threshold=24.0)),
+            ):
+                est = pipeline.estimate(kp, matches)
+                ok = bool(est.ok[0])
+                errors.append(mean_corner_error(est.homography, h[None], (512, 640)).item() if ok
+                              else math.inf)  # fmt: skip
+        assert max(wide) < 3.0, wide
+        assert max(single) > 10.0, single  # the case needs the first stage
 
     def test_size_mismatch(self) -> None:
         src_out, tgt_out, h = _synthetic_pair(self.size)

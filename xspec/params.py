@@ -381,10 +381,30 @@ class RansacParams(Section):
     seed: Seed = 0
 
 
+class WeightedRansacParams(RansacParams):
+    """The weighted pipeline's RANSAC; ``wide_threshold`` adds a first, wider stage.
+
+    With ``wide_threshold`` (pixels) a first RANSAC at that threshold finds the homography's
+    basin among the soft matches, and the RANSAC at ``threshold`` then samples only that
+    stage's inliers (it still counts and refits on all matches). None: one RANSAC, the paper's.
+    """
+
+    wide_threshold: Annotated[float, Field(gt=0.0)] | None = None
+
+    @model_validator(mode="after")
+    def _wide_is_wider(self) -> WeightedRansacParams:
+        if self.wide_threshold is not None and self.wide_threshold <= self.threshold:
+            raise ValueError(
+                f"wide_threshold {self.wide_threshold} must exceed threshold {self.threshold} "
+                "(or be null for a single RANSAC)"
+            )
+        return self
+
+
 class ValidationParams(Section):
     """Early stopping of fine-tuning on validation registration (weighted pipeline)."""
 
-    ransac: RansacParams = RansacParams()
+    ransac: WeightedRansacParams = WeightedRansacParams()
     success_px: Annotated[float, Field(gt=0.0)] = 10.0  # mean corner error counted a success
 
 
@@ -475,7 +495,7 @@ class WeightedEvalParams(Section):
 
     temperature: Annotated[float, Field(gt=0.0)] = 0.01
     window: PositiveInt = 8
-    ransac: RansacParams = RansacParams()
+    ransac: WeightedRansacParams = WeightedRansacParams()
 
 
 class EvalThresholds(Section):

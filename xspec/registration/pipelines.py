@@ -21,7 +21,7 @@ from torch import Tensor
 
 from xspec.geometry import transform_points
 from xspec.model.network import logits_to_heatmap
-from xspec.params import PipelineParams, RansacParams
+from xspec.params import PipelineParams, WeightedRansacParams
 from xspec.registration.estimate import inlier_score, weighted_dlt
 from xspec.registration.extract import Keypoints, extract_keypoints
 from xspec.registration.match import Matches, soft_match
@@ -154,6 +154,8 @@ class WeightedPipeline:
         window: keypoint extraction window in pixels.
         seed: seed of the RANSAC sampling.
         batch_hypotheses: RANSAC hypotheses solved at once.
+        wide_threshold: threshold (pixels) of a first RANSAC whose inliers are the only matches
+            the RANSAC at ``ransac_threshold`` samples; None: a single RANSAC (the paper's).
     """
 
     def __init__(
@@ -165,6 +167,7 @@ class WeightedPipeline:
         window: int = 8,
         seed: int = 0,
         batch_hypotheses: int = 256,
+        wide_threshold: float | None = None,
     ) -> None:
         self.temperature = temperature
         self.ransac_threshold = ransac_threshold
@@ -173,12 +176,18 @@ class WeightedPipeline:
         self.window = window
         self.seed = seed
         self.batch_hypotheses = batch_hypotheses
+        self.wide_threshold = wide_threshold
 
     @classmethod
-    def from_params(cls, temperature: float, window: int, ransac: RansacParams) -> WeightedPipeline:
+    def from_params(
+        cls, temperature: float, window: int, ransac: WeightedRansacParams
+    ) -> WeightedPipeline:
         """The pipeline with a params section's soft matching and ``ransac`` settings."""
         r = ransac
-        return cls(temperature, r.threshold, r.confidence, r.max_iters, window, r.seed)
+        return cls(
+            temperature, r.threshold, r.confidence, r.max_iters, window, r.seed,
+            wide_threshold=r.wide_threshold,
+        )  # fmt: skip
 
     @torch.no_grad()
     def __call__(
@@ -201,18 +210,22 @@ class WeightedPipeline:
     ) -> BatchEstimate:
         """RANSAC on the soft matches, its minimal samples drawn in proportion to
         ``sample_weights`` ((B, N); None: s_K s_K s_M, the paper's), then the weighted DLT of its
-        inliers with weights s_K s_K s_M."""
+        inliers with weights s_K s_K s_M (also those of RANSAC's local optimisation).
+
+        With ``wide_threshold`` a first RANSAC at that threshold runs on the same weights, and
+        the one at ``ransac_threshold`` draws its samples from the first one's inliers only
+        (where it found at least 4 with positive weight); it counts inliers on all matches.
+        """
         scores = src.scores * matches.scores * matches.match_scores
-        _, inliers, ransac_ok, _ = weighted_ransac_batch(
-            src.points,
-            matches.points,
-            scores if sample_weights is None else sample_weights,
-            self.ransac_threshold,
-            self.confidence,
-            self.max_iters,
-            self.seed,
-            self.batch_hypotheses,
-        )
+        sampling = scores if sample_weights is None else sample_weights
+        fit = None if sample_weights is None else scores
+        if self.wide_threshold is not None:
+            _, wide, wide_ok, _ = self._ransac(src, matches, sampling, self.wide_threshold, fit)
+            restricted = sampling * wide
+            usable = wide_ok & ((restricted > 0).sum(dim=-1) >= 4)
+            sampling = torch.where(usable[:, None], restricted, sampling)
+            fit = scores
+        _, inliers, ransac_ok, _ = self._ransac(src, matches, sampling, self.ransac_threshold, fit)
         s_i = inliers.to(scores.dtype)
         weights = scores * s_i
         homography, ok = weighted_dlt(src.points, matches.points, weights)
@@ -221,4 +234,25 @@ class WeightedPipeline:
         homography = torch.where(ok[:, None, None], homography, eye)
         return BatchEstimate(
             homography, ok, src.points, matches.points, weights, matches.match_scores, s_i
+        )
+
+    def _ransac(
+        self,
+        src: Keypoints,
+        matches: Matches,
+        sampling: Tensor,
+        threshold: float,
+        fit: Tensor | None,
+    ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+        """:func:`weighted_ransac_batch` with this pipeline's settings at ``threshold``."""
+        return weighted_ransac_batch(
+            src.points,
+            matches.points,
+            sampling,
+            threshold,
+            self.confidence,
+            self.max_iters,
+            self.seed,
+            self.batch_hypotheses,
+            fit_weights=fit,
         )

@@ -21,10 +21,10 @@ One call (:func:`weighted_ransac`):
    inliers counted in parts that grow from ``FIRST_PART``, with a bail-out test once a best
    model is known (:class:`_Problem`).
 5. Local optimisation (``refine``): whenever a part holds a hypothesis with more inliers than the
-   best so far, it is refitted by the weighted DLT of its inliers (weights: the sampling
-   weights; in the frame of step 1, not normalised again on the inliers) and re-scored, again
-   while the inlier set grows (at most ``LO_ITERS`` refits; a refit with fewer inliers is not
-   taken); the result competes as the new best. The model returned is the weighted DLT of the
+   best so far, it is refitted by the weighted DLT of its inliers (weights: ``fit_weights``,
+   by default the sampling weights; in the frame of step 1, not normalised again on the
+   inliers) and re-scored, again while the inlier set grows (at most ``LO_ITERS`` refits; a
+   refit with fewer inliers is not taken); the result competes as the new best. The model returned is the weighted DLT of the
    best's consensus set (one more refit where the last one was fitted to another set), with the
    inliers of that model.
 6. Adaptive count: after each new best the run stops once k hypotheses make
@@ -363,8 +363,16 @@ class _Problem:
     once a good model is known.
     """
 
-    def __init__(self, pts: np.ndarray, weights: _Weights, threshold_px: float) -> None:
-        """``pts``: (N, 4) float64 (x, y, u, v) pixels, in the random order; weights in it."""
+    def __init__(
+        self,
+        pts: np.ndarray,
+        weights: _Weights,
+        threshold_px: float,
+        fit_weights: np.ndarray | None = None,
+    ) -> None:
+        """``pts``: (N, 4) float64 (x, y, u, v) pixels, in the random order; the sampling
+        ``weights`` and the refits' ``fit_weights`` (N,) (None: the sampling weights) in it."""
+        self.fit_p = weights.p if fit_weights is None else fit_weights
         self.centre = pts.mean(axis=0)
         pts -= self.centre
         sq = pts * pts
@@ -455,14 +463,14 @@ class _Problem:
         return err[0] + err[1] < self.threshold_sq * (w * w)
 
     def refit(self, inliers: np.ndarray) -> np.ndarray | None:
-        """Weighted DLT of the matches in ``inliers`` (weights: the sampling weights), in the
+        """Weighted DLT of the matches in ``inliers`` (weights: the fit weights), in the
         problem's frame (normalised on all matches, not again on the inliers); unit norm, or
         None where degenerate (the tests of :func:`xspec.registration.estimate.weighted_dlt`).
 
         With L_n = (p, u p, v p) the lifted match, the two DLT rows are E_1 L_n and E_2 L_n, so
         the normal matrix is E_1 G E_1^T + E_2 G E_2^T with G = sum_n w_n L_n L_n^T.
         """
-        w = self.weights.p * inliers
+        w = self.fit_p * inliers
         total = float(w.sum())
         if not total > 1e-300 or total * total < (4.0 - 1e-6) * float(w @ w):
             return None
@@ -566,6 +574,7 @@ def weighted_ransac(
     generator: torch.Generator | None = None,
     batch_hypotheses: int = 256,
     refine: bool = True,
+    fit_weights: Tensor | None = None,
 ) -> RansacResult:
     """Homography by LO-RANSAC with minimal samples drawn with probability proportional to
     weights (the algorithm: the module's docstring).
@@ -591,6 +600,9 @@ def weighted_ransac(
             first part has ``FIRST_PART``, the next ones as many as were counted before).
         refine: local optimisation of each new best hypothesis; without it the best minimal
             hypothesis is returned.
+        fit_weights: (N,) non-negative weights of the local optimisation's DLT; None: the
+            sampling weights. A sharp sampling distribution finds an all-inlier sample sooner,
+            but as DLT weights it would let a few matches fix the refit.
 
     Returns:
         :class:`RansacResult`, on the device and in the dtype of ``src``. Fewer than 4 matches
@@ -608,9 +620,14 @@ def weighted_ransac(
         kept = np.flatnonzero(finite)
         order = kept[rng.permutation(len(kept))]
         probs = probs[order]
+        fit = None
+        if fit_weights is not None:
+            fit = fit_weights.detach().double().cpu().numpy()
+            fit = np.where(finite & np.isfinite(fit) & (fit > 0), fit, 0.0)[order]
+            fit = fit / max(float(fit.sum()), 1e-300)
         with _one_blas_thread():
             weights_ = _Weights(probs / probs.sum())
-            problem = _Problem(pts[order], weights_, float(threshold_px))
+            problem = _Problem(pts[order], weights_, float(threshold_px), fit)
             sampler = _Sampler(probs, rng, weights_.uniform)
             hom, inliers, drawn = _run(
                 problem, sampler, confidence, int(max_iters), max(int(batch_hypotheses), 1), refine
@@ -718,6 +735,7 @@ def weighted_ransac_batch(
     seed: int = 0,
     batch_hypotheses: int = 256,
     refine: bool = True,
+    fit_weights: Tensor | None = None,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
     """:func:`weighted_ransac` for each pair of a batch, each with its own generator seeded by
     ``seed``, so a pair's result does not depend on its position in the batch.
@@ -725,16 +743,27 @@ def weighted_ransac_batch(
     Args:
         src, dst: (B, N, 2).
         sample_weights: (B, N).
+        fit_weights: (B, N) weights of the local optimisation's DLT; None: ``sample_weights``.
 
     Returns:
         (B, 3, 3) homographies, (B, N) bool inliers, (B,) bool ok, (B,) int64 iterations.
     """
     results = []
-    for s, d, w in zip(src, dst, sample_weights, strict=True):
+    fits = [None] * len(src) if fit_weights is None else fit_weights
+    for s, d, w, f in zip(src, dst, sample_weights, fits, strict=True):
         generator = torch.Generator(device=src.device).manual_seed(seed)
         results.append(
             weighted_ransac(
-                s, d, w, threshold_px, confidence, max_iters, generator, batch_hypotheses, refine
+                s,
+                d,
+                w,
+                threshold_px,
+                confidence,
+                max_iters,
+                generator,
+                batch_hypotheses,
+                refine=refine,
+                fit_weights=f,
             )
         )
     device = src.device
