@@ -302,6 +302,7 @@ stages:
       - xspec/registry.py
       - models/xfeat_packaged.pt
       - models/finetune/xfeat_transfer.pt
+      - models/pretrain/xfeat_thermal.pt
     params:
       - second_test
       - synthesize.height

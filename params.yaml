@@ -220,7 +220,9 @@ second_test:
   flights:
     - {name: s01_earlymorning, hour: 7.0, split: test, pairs: 24, haze: 0.25}
     - {name: s02_lateafternoon, hour: 16.5, split: test, pairs: 24, haze: 0.05}
-  methods: [sift_rot, xfeat_rot, xfeat_net, xfeat_transfer]   # rotation search on for all
+  # rotation search on for all; xfeat_thermal joined after the run at 53a7317, where it was the
+  # best of ours on the first test set (README, "Results of the default run")
+  methods: [sift_rot, xfeat_rot, xfeat_net, xfeat_transfer, xfeat_thermal]
 
 report:
   match_methods: [sift, xfeat_rot, xfeat_transfer]   # reports/figures/matches.png: one row per method (classical)
