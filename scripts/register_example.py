@@ -32,11 +32,14 @@ from xspec.geometry import mean_corner_error
 from xspec.methods.base import to_uint8
 from xspec.params import load_params
 
-RUNS = (  # (folder, --method, --pipeline)
-    ("sift", "sift", "classical"),
-    ("transfer_weighted", "models/finetune/transfer.pt", "weighted"),
-    ("transfer_classical", "models/finetune/transfer.pt", "classical"),
-)
+RUNS = (  # (folder, --method, --pipeline, further options)
+    ("sift", "sift", "classical", ()),
+    ("transfer_weighted", "models/finetune/transfer.pt", "weighted", ()),
+    ("transfer_classical", "models/finetune/transfer.pt", "classical", ()),
+    # the best of ours in the committed study, as the study runs it
+    ("xfeat_thermal_weighted", "models/pretrain/xfeat_thermal.pt", "weighted",
+     ("--rotation-search",)),
+)  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -47,6 +50,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="reports/register_example")
     args = parser.parse_args(argv)
 
+    missing = sorted({m for _, m, _, _ in RUNS if m.endswith(".pt") and not Path(m).is_file()})
+    if missing:  # before anything is written: a failed run must not leave an old result standing
+        print(f"error: {', '.join(missing)} not found: run `dvc repro` first", file=sys.stderr)
+        return 2
     params = load_params(args.params).evaluate
     pairs = protocol_pairs(read_split(args.split).test, params)
     pair = next(itertools.islice(pairs, args.index, None))
@@ -59,15 +66,20 @@ def main(argv: list[str] | None = None) -> int:
     (out / "truth.json").write_text(json.dumps(truth, indent=1) + "\n")
 
     summary = {"pair": pair.key, "runs": {}}
-    for folder, method, pipeline in RUNS:
+    for folder, method, pipeline, options in RUNS:
         command = [
             "register", str(thermal), str(visible), "--method", method, "--pipeline", pipeline,
-            "--params", args.params, "--out", str(out / folder),
+            *options, "--params", args.params, "--out", str(out / folder),
         ]  # fmt: skip
+        result = out / folder / "homography.json"
+        result.unlink(missing_ok=True)  # so that a run that writes nothing is not read as one
         stderr = io.StringIO()
         with contextlib.redirect_stderr(stderr):
             code = xspec(command)
-        record = json.loads((out / folder / "homography.json").read_text())
+        if not result.is_file():
+            print(f"error: xspec {' '.join(command)}: {stderr.getvalue().strip()}", file=sys.stderr)
+            return 2
+        record = json.loads(result.read_text())
         ace = math.inf
         if record["H"] is not None:
             h = torch.tensor([record["H"]], dtype=torch.float64)
