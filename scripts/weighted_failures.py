@@ -125,7 +125,7 @@ def turn_report(
             w = scheme_weights(sampling, base, peak, mutual, m.match_scores)
             pipeline = copy.copy(core)
             pipeline.wide_threshold = wide_px
-            if name == "paper_10k":
+            if sampling == "paper_10k":
                 pipeline.max_iters = 10000
             # The scheme changes the sampling only: the final DLT is the paper's.
             est = pipeline.estimate(kp, m, w)

@@ -7,7 +7,8 @@ and soft matching (:func:`extract_and_match`) and differ in outlier rejection:
 - :class:`DifferentiablePipeline` (training) scores matches with the soft inlier score s_I of
   their error under the ground-truth homography;
 - :class:`WeightedPipeline` (inference) runs RANSAC whose samples are drawn in proportion to
-  s_K s_K s_M and sets s_I = 1 for its inliers, 0 otherwise.
+  s_K s_K s_M (optionally only among the inliers of a first, wider RANSAC) and sets s_I = 1
+  for its inliers, 0 otherwise.
 
 Both end with the weighted DLT, weights s_K(src) s_K(pseudo-target) s_M s_I.
 """

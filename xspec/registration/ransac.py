@@ -24,9 +24,9 @@ One call (:func:`weighted_ransac`):
    best so far, it is refitted by the weighted DLT of its inliers (weights: ``fit_weights``,
    by default the sampling weights; in the frame of step 1, not normalised again on the
    inliers) and re-scored, again while the inlier set grows (at most ``LO_ITERS`` refits; a
-   refit with fewer inliers is not taken); the result competes as the new best. The model returned is the weighted DLT of the
-   best's consensus set (one more refit where the last one was fitted to another set), with the
-   inliers of that model.
+   refit with fewer inliers is not taken); the result competes as the new best. The model
+   returned is the weighted DLT of the best's consensus set (one more refit where the last one
+   was fitted to another set), with the inliers of that model.
 6. Adaptive count: after each new best the run stops once k hypotheses make
    1 - (1 - w^4)^k >= confidence, capped at ``max_iters``. With weighted sampling, w^4 is the
    probability that one weighted minimal sample is all inliers, e_4(p_I) / e_4(p) (e_4 the 4th

@@ -3,8 +3,10 @@
 Soft-argmax keypoints and soft matching as in training, then RANSAC whose minimal samples are
 drawn in proportion to s_K s_K s_M, and the weighted DLT of its inliers
 (:class:`xspec.registration.pipelines.WeightedPipeline`; its RANSAC is the LO-RANSAC of
-:mod:`xspec.registration.ransac`), behind the
-registration-pipeline interface.
+:mod:`xspec.registration.ransac`), behind the registration-pipeline interface. With
+``evaluate.weighted.ransac.wide_threshold`` a first RANSAC at that threshold picks the matches
+the second one samples (not in the paper; measured in the README, "Why the weighted pipeline
+fails a pair").
 """
 
 from __future__ import annotations
