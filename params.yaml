@@ -172,8 +172,9 @@ evaluate:
     # wide_threshold 24: a first RANSAC at 24 px finds the basin, the 6 px one samples only its
     # inliers. Among 5120 soft matches 1-10 % lie within 6 px of the truth, and 2000 weighted
     # 4-samples rarely hold 4 of them. Measured on 32 validation pairs, four XFeat networks:
-    # 34 -> 42 successes of 128 at 10 px (11 gained, 3 lost), at the same time per pair; 12 and
-    # 48 px give 41 and 43 (README, "Why the weighted pipeline fails a pair").
+    # 34 -> 42 successes of 128 at 10 px (11 gained, 3 lost; 60 held-out pairs: 55 -> 72 of
+    # 240), for 1-45 % more registration time per pair; 12 and 48 px give 41 and 43 (README,
+    # "Why the weighted pipeline fails a pair").
     ransac: {threshold: 6.0, confidence: 0.999, max_iters: 2000, seed: 0, wide_threshold: 24.0}
   thresholds:
     success_px: [2.0, 5.0, 10.0, 25.0]
