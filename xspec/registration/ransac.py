@@ -613,7 +613,7 @@ def weighted_ransac(
     weights = sample_weights.detach().double().cpu().numpy()
     pts = torch.cat([src.detach(), dst.detach()], dim=1).double().cpu().numpy()
     finite = np.isfinite(pts).all(axis=1)  # matches with a non-finite point are never inliers
-    probs = np.where(finite & np.isfinite(weights) & (weights > 0), weights, 0.0)
+    probs = _usable(weights, finite)
     hom, inliers, drawn = None, None, 0
     if n >= SAMPLE_SIZE and np.count_nonzero(probs) >= SAMPLE_SIZE:
         rng = _numpy_rng(generator)
@@ -622,8 +622,7 @@ def weighted_ransac(
         probs = probs[order]
         fit = None
         if fit_weights is not None:
-            fit = fit_weights.detach().double().cpu().numpy()
-            fit = np.where(finite & np.isfinite(fit) & (fit > 0), fit, 0.0)[order]
+            fit = _usable(fit_weights.detach().double().cpu().numpy(), finite)[order]
             fit = fit / max(float(fit.sum()), 1e-300)
         with _one_blas_thread():
             weights_ = _Weights(probs / probs.sum())
@@ -643,6 +642,11 @@ def weighted_ransac(
             )
     eye = torch.eye(3, dtype=src.dtype, device=src.device)
     return RansacResult(eye, torch.zeros(n, dtype=torch.bool, device=src.device), False, drawn)
+
+
+def _usable(weights: np.ndarray, finite: np.ndarray) -> np.ndarray:
+    """(N,) weights -> the same, 0 where not positive and finite or the match's point is not."""
+    return np.where(finite & np.isfinite(weights) & (weights > 0), weights, 0.0)
 
 
 def _run(
