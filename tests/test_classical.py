@@ -96,6 +96,36 @@ class TestMutualNearestNeighbours:
         )
         assert matches.shape == (0, 2) and distances.shape == (0,)
 
+    @staticmethod
+    def _opencv(desc_s: np.ndarray, desc_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        found = cv2.BFMatcher(cv2.NORM_L2, crossCheck=True).match(desc_s, desc_t)
+        matches = np.array([(m.queryIdx, m.trainIdx) for m in found], np.int64).reshape(-1, 2)
+        distances = np.array([m.distance for m in found], np.float64)
+        order = np.argsort(matches[:, 0], kind="stable")
+        return matches[order], distances[order]
+
+    @pytest.mark.parametrize("case", ["unit", "sift_like", "duplicates", "near_ties"])
+    def test_float_matches_are_opencv_bfmatchers_bit_for_bit(self, case):
+        rng = np.random.default_rng(7)
+        if case == "sift_like":  # 128-D, integers 0-255: many exactly equal distances
+            desc_s = rng.integers(0, 12, (700, 128)).astype(np.float32) * 21
+            desc_t = rng.integers(0, 12, (650, 128)).astype(np.float32) * 21
+        else:
+            desc_s = rng.standard_normal((1500, 64)).astype(np.float32)
+            desc_t = desc_s[rng.permutation(1500)[:1300]] + 0.4 * rng.standard_normal((1300, 64))
+            desc_t = desc_t.astype(np.float32)
+            desc_s /= np.linalg.norm(desc_s, axis=1, keepdims=True)
+            desc_t /= np.linalg.norm(desc_t, axis=1, keepdims=True)
+        if case == "duplicates":  # every target twice: BFMatcher keeps the first index
+            desc_t = np.concatenate([desc_t, desc_t])
+        if case == "near_ties":  # second copies one float32 step away from the first
+            desc_t = np.concatenate([desc_t, np.nextafter(desc_t, np.float32(2))])
+        ours = mutual_nearest_neighbours(desc_s, desc_t)
+        theirs = self._opencv(desc_s, desc_t)
+        assert len(theirs[0]) > 100
+        np.testing.assert_array_equal(ours[0], theirs[0])
+        np.testing.assert_array_equal(ours[1], theirs[1])  # the same floats, not just close
+
     def test_binary_needs_uint8(self):
         with pytest.raises(ValueError, match="uint8"):
             mutual_nearest_neighbours(np.zeros((2, 4)), np.zeros((2, 4)), binary=True)

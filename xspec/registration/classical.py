@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import torch
 
 from xspec.methods.base import Features
 from xspec.params import RansacParams
@@ -68,10 +69,103 @@ def _check_descriptors(desc: np.ndarray, binary: bool, name: str) -> np.ndarray:
     return np.ascontiguousarray(desc, dtype=np.float32)
 
 
+def _l2_error_bound(query: torch.Tensor, train: torch.Tensor) -> float:
+    """A bound on how far two candidates' squared distances, as :func:`_nearest_l2`'s float32
+    product and as OpenCV's float32 kernel compute them, can be misordered (query and train
+    (N, D), (K, D) float32; the bound is in squared-distance units).
+
+    Standard rounding bounds with gamma_n = n u / (1 - n u), u = 2^-24: the product's score
+    q.t - |t|^2 / 2 is off by at most gamma_(D+1) (|q| |t| + |t|^2), twice that in squared
+    distance; OpenCV's sum of D squared differences by gamma_(D+2) (|q| + |t|)^2. Two
+    candidates whose computed gap exceeds twice the sum of both are ordered alike by both;
+    the factor 4 is margin.
+    """
+    u = 2.0**-24
+    d = query.shape[1]
+
+    def gamma(n: int) -> float:
+        return n * u / (1 - n * u)
+
+    q = float(query.norm(dim=1).max()) if len(query) else 0.0
+    t = float(train.norm(dim=1).max()) if len(train) else 0.0
+    ours = 2 * gamma(d + 1) * (q * t + t * t)
+    opencv = gamma(d + 2) * (q + t) ** 2
+    return 4 * 2 * (ours + opencv)
+
+
+def _nearest_l2(query: np.ndarray, train: np.ndarray, block: int = 1024) -> np.ndarray:
+    """Each query's nearest train descriptor (L2), exactly as OpenCV's BFMatcher finds it.
+
+    One float32 matrix product per block of queries ranks the train rows by
+    ``q.t - |t|^2 / 2`` (half the negated squared distance, up to a per-query constant), as
+    the augmented columns ``[q, 1] . [t, -|t|^2 / 2]``. Where the best two scores lie closer
+    than :func:`_l2_error_bound` allows to order them (ties among them), OpenCV's own distance
+    kernel (``cv2.batchDistance``, which BFMatcher calls) decides the row, so the result is
+    BFMatcher's, its first-index tie-breaking included (``benchmarks/speed.py`` section 6:
+    about half BFMatcher's time for 4096 x 4096 64-D descriptors on 2 cores).
+
+    Args:
+        query: (N, D) float32, finite.
+        train: (K, D) float32, finite, K >= 1.
+        block: query rows per product (bounds memory to block x K floats).
+
+    Returns:
+        (N,) int64 train indices.
+    """
+    if len(train) == 1:
+        return np.zeros(len(query), np.int64)
+    q, t = torch.from_numpy(query), torch.from_numpy(train)
+    q_aug = torch.cat([q, torch.ones(len(q), 1)], dim=1)
+    t_aug = torch.cat([t, -0.5 * (t * t).sum(dim=1, keepdim=True)], dim=1)
+    tolerance = _l2_error_bound(q, t)
+    nearest = np.empty(len(query), np.int64)
+    for start in range(0, len(query), block):
+        top = (q_aug[start : start + block] @ t_aug.T).topk(2, dim=1)
+        nearest[start : start + len(top.indices)] = top.indices[:, 0].numpy()
+        gap = 2.0 * (top.values[:, 0] - top.values[:, 1])  # squared-distance units
+        for row in (torch.nonzero(gap <= tolerance).flatten() + start).tolist():
+            _, index = cv2.batchDistance(
+                query[row : row + 1], train, cv2.CV_32F, normType=cv2.NORM_L2, K=1
+            )
+            nearest[row] = int(index[0, 0])
+    return nearest
+
+
+def _opencv_l2(query: np.ndarray, train: np.ndarray) -> np.ndarray:
+    """(M, D), (M, D) float32 -> (M,) float64 row-wise L2 distances by OpenCV's kernel, the
+    values BFMatcher reports (bit for bit)."""
+    out = np.empty(len(query), np.float64)
+    for i in range(len(query)):
+        dist, _ = cv2.batchDistance(
+            query[i : i + 1], train[i : i + 1], cv2.CV_32F, normType=cv2.NORM_L2, K=1
+        )
+        out[i] = dist[0, 0]
+    return out
+
+
+def _opencv_mutual(
+    desc_s: np.ndarray, desc_t: np.ndarray, binary: bool
+) -> tuple[np.ndarray, np.ndarray]:
+    matcher = cv2.BFMatcher(cv2.NORM_HAMMING if binary else cv2.NORM_L2, crossCheck=True)
+    found = matcher.match(desc_s, desc_t)
+    if not found:
+        return _empty_matches()
+    matches = np.array([(m.queryIdx, m.trainIdx) for m in found], np.int64)
+    distances = np.array([m.distance for m in found], np.float64)
+    order = np.argsort(matches[:, 0], kind="stable")
+    return matches[order], distances[order]
+
+
 def mutual_nearest_neighbours(
     desc_s: np.ndarray, desc_t: np.ndarray, binary: bool = False
 ) -> tuple[np.ndarray, np.ndarray]:
     """Pairs of descriptors that are each other's nearest neighbour.
+
+    The result is OpenCV's ``BFMatcher(crossCheck=True)``'s. Binary descriptors go through
+    BFMatcher; float descriptors through :func:`_nearest_l2` both ways (the same matches and
+    the same distances, bit for bit, in about half the time for XFeat's 4096 keypoints),
+    or through BFMatcher when they are not finite or torch's float32 products may round to
+    less than float32 (``torch.set_float32_matmul_precision`` other than "highest").
 
     Args:
         desc_s: (N, D) source descriptors: float (L2 distance) or, with ``binary``, packed uint8
@@ -91,14 +185,17 @@ def mutual_nearest_neighbours(
         raise ValueError(
             f"descriptor sizes differ: source {desc_s.shape[1]}, target {desc_t.shape[1]}"
         )
-    matcher = cv2.BFMatcher(cv2.NORM_HAMMING if binary else cv2.NORM_L2, crossCheck=True)
-    found = matcher.match(desc_s, desc_t)
-    if not found:
+    exact_products = torch.get_float32_matmul_precision() == "highest"  # the bound's premise
+    finite = np.isfinite(desc_s).all() and np.isfinite(desc_t).all()
+    if binary or not finite or not exact_products:
+        return _opencv_mutual(desc_s, desc_t, binary)
+    forward = _nearest_l2(desc_s, desc_t)
+    backward = _nearest_l2(desc_t, desc_s)
+    source = np.flatnonzero(backward[forward] == np.arange(len(desc_s)))
+    if len(source) == 0:
         return _empty_matches()
-    matches = np.array([(m.queryIdx, m.trainIdx) for m in found], np.int64)
-    distances = np.array([m.distance for m in found], np.float64)
-    order = np.argsort(matches[:, 0], kind="stable")
-    return matches[order], distances[order]
+    matches = np.stack([source, forward[source]], axis=1)
+    return matches, _opencv_l2(desc_s[source], desc_t[forward[source]])
 
 
 def _check_keypoints(kp: np.ndarray, desc: np.ndarray, name: str) -> np.ndarray:
