@@ -21,6 +21,11 @@
    and the weighted pipeline, now and with each speed-up undone (the network as trained, NMS by
    ``max_pool2d``, soft matching in one block), and the time this predicts the evaluate stages
    save. ``benchmarks/study_timing.py`` measures what they did save, from two results databases.
+6. The classical pipeline's mutual nearest neighbours (``mutual_nearest_neighbours``: float32
+   products, OpenCV's kernel only for near ties) against OpenCV's ``BFMatcher(crossCheck)``,
+   and the feature metrics' nearest keypoint (a k-d tree) against the N x K differences they
+   replaced, for XFeat's 4096 keypoints and fewer: ms (median of the repeats), whether the
+   results are identical, and the floor of the products at the measured matmul rate.
 
 The header measures the machine's fp32 matrix-multiply rate; section 1 divides the network's
 multiply-adds (counted from its layers at 512x640) by it: the time no fp32 implementation of the
@@ -413,6 +418,45 @@ def evaluation_pair(params_path: str, checkpoint: str, pairs: int, repeats: int)
     row("    saved in all", f"{sum(saved.values()) / 1000:.1f} s", "")
 
 
+# --- 6. classical matching and the feature metrics ------------------------------------------------
+
+
+def matching(repeats: int, peak_gflops: float) -> None:
+    from xspec.evaluation.feature_metrics import _nearest_distance
+    from xspec.registration.classical import _opencv_mutual, mutual_nearest_neighbours
+
+    print(f"\n6. mutual nearest neighbours and nearest keypoints, median of {repeats}")
+    row("descriptors (N = K), D", "ours ms", "before ms", "identical; floor ms")
+    rng = np.random.default_rng(0)
+    for n, d in ((4096, 64), (1200, 64), (580, 128)):
+        desc_s = rng.standard_normal((n, d)).astype(np.float32)
+        desc_t = desc_s[rng.permutation(n)] + 0.5 * rng.standard_normal((n, d))
+        desc_t = desc_t.astype(np.float32)
+        ours = mutual_nearest_neighbours(desc_s, desc_t)
+        theirs = _opencv_mutual(desc_s, desc_t, False)
+        same = np.array_equal(ours[0], theirs[0]) and np.array_equal(ours[1], theirs[1])
+        floor = 2 * 2 * n * n * (d + 1) / (peak_gflops * 1e9) * 1000
+        ours_ms = median_ms(lambda s=desc_s, t=desc_t: mutual_nearest_neighbours(s, t), repeats)
+        cv_ms = median_ms(lambda s=desc_s, t=desc_t: _opencv_mutual(s, t, False), repeats)
+        row(f"matching, {n} x {n}, {d}-D", f"{ours_ms:.1f}", f"{cv_ms:.1f}", f"{same}; {floor:.1f}")
+    for n in (4096, 580):
+        a, b = rng.uniform(0, 640, (n, 2)), rng.uniform(0, 640, (n, 2))
+
+        def before(a=a, b=b) -> np.ndarray:
+            ta, tb = torch.from_numpy(a), torch.from_numpy(b)
+            mode = "donot_use_mm_for_euclid_dist"
+            parts = [torch.cdist(c, tb, compute_mode=mode).min(1).values for c in ta.split(2048)]
+            return torch.cat(parts).numpy()
+
+        same = np.array_equal(_nearest_distance(a, b), before())
+        row(
+            f"nearest keypoint, {n} x {n}",
+            f"{median_ms(lambda a=a, b=b: _nearest_distance(a, b), repeats):.1f}",
+            f"{median_ms(before, repeats):.1f}",
+            f"{same}",
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--params", default="params.yaml")
@@ -421,7 +465,8 @@ def main() -> None:
     parser.add_argument("--checkpoint", default="models/finetune/transfer.pt")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
     parser.add_argument("--eval-pairs", type=int, default=4, help="test pairs of section 5")
-    parser.add_argument("--only", nargs="*", default=["1", "2", "3", "4", "5"], help="sections")
+    sections = ["1", "2", "3", "4", "5", "6"]
+    parser.add_argument("--only", nargs="*", default=sections, help="sections")
     args = parser.parse_args()
     if args.threads:
         torch.set_num_threads(args.threads)
@@ -448,6 +493,8 @@ def main() -> None:
         ransac(args.repeats)
     if "5" in args.only:
         evaluation_pair(args.params, args.checkpoint, args.eval_pairs, args.repeats)
+    if "6" in args.only:
+        matching(args.repeats, peak)
 
 
 if __name__ == "__main__":

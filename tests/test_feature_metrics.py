@@ -135,3 +135,24 @@ class TestMeanMatchingAccuracy:
 
     def test_no_match_is_nan(self):
         assert math.isnan(mean_matching_accuracy(np.zeros(0, bool)))
+
+
+class TestNearestDistance:
+    def test_the_exact_distances_of_all_pairs(self):
+        """The k-d tree gives each point's nearest distance as the N x K differences do, bit
+        for bit, and inf for a point that is not finite or when there is no finite target."""
+        from xspec.evaluation.feature_metrics import _nearest_distance
+
+        rng = np.random.default_rng(3)
+        a, b = rng.uniform(0, 640, (900, 2)), rng.uniform(0, 640, (700, 2))
+        b[::7] = np.round(b[::7])  # exact ties with a's copies below
+        a[:50] = b[::7][:50]  # zero distances
+        every = np.sqrt(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1)).min(axis=1)
+        np.testing.assert_array_equal(_nearest_distance(a, b), every)
+        a[3], a[4] = [np.inf, 1.0], [np.nan, 2.0]
+        b_bad = np.concatenate([b, [[np.inf, np.inf], [np.nan, 0.0]]])
+        got = _nearest_distance(a, b_bad)
+        assert np.isinf(got[3]) and np.isinf(got[4])
+        np.testing.assert_array_equal(np.delete(got, [3, 4]), np.delete(every, [3, 4]))
+        assert np.isinf(_nearest_distance(a, np.full((2, 2), np.nan))).all()
+        assert _nearest_distance(np.zeros((0, 2)), b).shape == (0,)

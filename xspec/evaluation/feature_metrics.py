@@ -44,7 +44,7 @@ Definitions (source image s, target image t of the same size, ground truth H map
 from __future__ import annotations
 
 import numpy as np
-import torch
+from scipy.spatial import cKDTree
 
 from xspec.data.homography import points_inside
 from xspec.geometry import transform_points_np
@@ -60,19 +60,18 @@ def _points(points: np.ndarray, name: str) -> np.ndarray:
 
 
 def _nearest_distance(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(N, 2), (K, 2) -> (N,) distance from each point of a to its nearest point of b (inf if
-    b is empty)."""
-    if len(b) == 0:
-        return np.full(len(a), np.inf)
-    if len(a) == 0:
-        return np.zeros(0)
-    ta, tb = torch.from_numpy(np.ascontiguousarray(a)), torch.from_numpy(np.ascontiguousarray(b))
-    # Exact differences (no |a|^2 + |b|^2 - 2ab shortcut), rows in chunks to bound memory.
-    nearest = [
-        torch.cdist(chunk, tb, compute_mode="donot_use_mm_for_euclid_dist").min(dim=1).values
-        for chunk in ta.split(2048)
-    ]
-    return torch.cat(nearest).numpy()
+    """(N, 2), (K, 2) -> (N,) distance from each point of a to its nearest finite point of b
+    (inf if there is none, or if the point of a is not finite).
+
+    A k-d tree (scipy's ``cKDTree``): O((N + K) log K) instead of the N x K differences, the
+    same exact Euclidean distances (no |a|^2 + |b|^2 - 2ab shortcut).
+    """
+    out = np.full(len(a), np.inf)
+    b = b[np.isfinite(b).all(axis=1)]
+    finite = np.isfinite(a).all(axis=1)
+    if len(b) and finite.any():
+        out[finite], _ = cKDTree(b).query(a[finite], k=1)
+    return out
 
 
 def shared_view(
