@@ -131,6 +131,11 @@ def main() -> None:
     ap.add_argument("--val-pairs", type=int, default=32)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--init", default=None, help="start from these weights (default: packaged)")
+    ap.add_argument(
+        "--skip-first-eval",
+        action="store_true",
+        help="no evaluation at step 0 (the untrained network's numbers are known)",
+    )
     args = ap.parse_args()
 
     params = load_params(args.params)
@@ -175,7 +180,7 @@ def main() -> None:
         epoch = 0
         start = time.perf_counter()
         for step in range(args.steps + 1):
-            if step % args.eval_every == 0:
+            if step % args.eval_every == 0 and (step > 0 or not args.skip_first_eval):
                 model.eval()
                 record = {"step": step, **evaluate(model, val_pairs, pipelines, args)}
                 record["seconds"] = time.perf_counter() - start
