@@ -9,6 +9,7 @@ from xspec.data.synthetic import FlightConditions, render_pair
 from xspec.geometry import mean_corner_error, transform_points_np
 from xspec.registration.classical import (
     ClassicalResult,
+    _opencv_mutual,
     classical_register,
     mutual_nearest_neighbours,
 )
@@ -96,14 +97,6 @@ class TestMutualNearestNeighbours:
         )
         assert matches.shape == (0, 2) and distances.shape == (0,)
 
-    @staticmethod
-    def _opencv(desc_s: np.ndarray, desc_t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        found = cv2.BFMatcher(cv2.NORM_L2, crossCheck=True).match(desc_s, desc_t)
-        matches = np.array([(m.queryIdx, m.trainIdx) for m in found], np.int64).reshape(-1, 2)
-        distances = np.array([m.distance for m in found], np.float64)
-        order = np.argsort(matches[:, 0], kind="stable")
-        return matches[order], distances[order]
-
     @pytest.mark.parametrize("case", ["unit", "sift_like", "duplicates", "near_ties"])
     def test_float_matches_are_opencv_bfmatchers_bit_for_bit(self, case):
         rng = np.random.default_rng(7)
@@ -121,7 +114,7 @@ class TestMutualNearestNeighbours:
         if case == "near_ties":  # second copies one float32 step away from the first
             desc_t = np.concatenate([desc_t, np.nextafter(desc_t, np.float32(2))])
         ours = mutual_nearest_neighbours(desc_s, desc_t)
-        theirs = self._opencv(desc_s, desc_t)
+        theirs = _opencv_mutual(desc_s, desc_t, binary=False)  # BFMatcher(crossCheck=True)
         assert len(theirs[0]) > 100
         np.testing.assert_array_equal(ours[0], theirs[0])
         np.testing.assert_array_equal(ours[1], theirs[1])  # the same floats, not just close
