@@ -62,23 +62,38 @@ def source_db(tmp_path_factory) -> Path:
 
 
 def _variant_db(tmp: Path, source: Path, name: str, scale: float) -> Path:
-    """The database with transfer's ACEs scaled (another experiment's rows)."""
+    """The database with transfer's ACEs scaled (another experiment's rows), and a second test
+    set: transfer's rows again, their ACEs scaled twice as much."""
     path = tmp / f"{name}.duckdb"
     shutil.copy2(source, path)
     con = duckdb.connect(str(path))
     con.execute("UPDATE registration SET ace = ace * ? WHERE method = 'transfer'", [scale])
+    con.execute("INSERT INTO second_test_methods SELECT * FROM methods WHERE method = 'transfer'")
+    con.execute(
+        "INSERT INTO second_test_registration SELECT * REPLACE (ace * ? AS ace) "
+        "FROM registration WHERE method = 'transfer'",
+        [2.0 * scale],
+    )
     con.close()
     return path
 
 
+OPTIONAL_TABLES = ("second_test_registration", "second_test_features", "second_test_matches",
+                   "second_test_methods", "variants")  # fmt: skip
+
+
 def _older_schema_db(tmp: Path, source: Path) -> Path:
     """The database as an older xspec wrote it: before MultiPoint's mAP columns (no
-    ``features.n_gt_source``, ``n_gt_target``, ``matches.correct_source``) and their views."""
+    ``features.n_gt_source``, ``n_gt_target``, ``matches.correct_source``), before the second
+    test set's tables and ``variants``, and without their views."""
     path = tmp / "older.duckdb"
     shutil.copy2(source, path)
     con = duckdb.connect(str(path))
-    for view in ("method_features", "method_success"):
+    for view in ("method_features", "method_success", "second_test_success", "test_set_success",
+                 "ablation"):  # fmt: skip
         con.execute(f"DROP VIEW IF EXISTS {view}")
+    for table in OPTIONAL_TABLES:
+        con.execute(f"DROP TABLE {table}")
     for table, column in (("features", "n_gt_source"), ("features", "n_gt_target"),
                           ("matches", "correct_source")):  # fmt: skip
         con.execute(f"ALTER TABLE {table} DROP COLUMN {column}")
@@ -171,6 +186,15 @@ def test_collect_every_experiment_with_params_and_reasons(
     assert counts == {"workspace": n, "exp-half": n, "exp-double": n, "exp-schema": old}
     lacking = dict(_rows(out, "SELECT experiment, lacking FROM experiments"))
     assert lacking["exp-half"] == "" and "features.n_gt_source" in lacking["exp-schema"]
+    assert set(OPTIONAL_TABLES) <= set(lacking["exp-schema"].split(", "))
+    second = dict(_rows(out, "SELECT experiment, count(*) FROM second_test_registration "
+                             "GROUP BY ALL"))  # fmt: skip
+    n_transfer = _rows(source_db, "SELECT count(*) FROM registration WHERE method = 'transfer'")
+    assert second == {"exp-half": n_transfer[0][0], "exp-double": n_transfer[0][0]}
+    variants = dict(_rows(out, "SELECT experiment, count(*) FROM variants GROUP BY ALL"))
+    n_variants = _rows(source_db, "SELECT count(*) FROM variants")[0][0]
+    assert n_variants and variants == {e: n_variants for e in ("workspace", "exp-half",
+                                                               "exp-double")}  # fmt: skip
     # the columns of results.duckdb, after experiment and rev
     for table in ("registration", "features", "matches"):
         ours = [r[0] for r in _rows(out, f"DESCRIBE {table}")]
@@ -184,14 +208,23 @@ def test_views_per_experiment_equal_each_database(sweep, tmp_path: Path) -> None
     collect(root, out, experiments=found)
     for name, db in (("workspace", tmp_path / "workspace.duckdb"),
                      ("exp-double", tmp_path / "double.duckdb")):  # fmt: skip
-        for view, order in (("method_success", "pipeline, method, eps"), ("method_features", "1")):
+        for view, order in (("method_success", "pipeline, method, eps"), ("method_features", "1"),
+                            ("second_test_success", "pipeline, method, eps"),
+                            ("ablation", "init, method")):  # fmt: skip
             ours = _rows(
                 out,
                 f"SELECT * EXCLUDE (experiment) FROM {view} WHERE experiment = '{name}' "
                 f"ORDER BY {order}",
             )
             theirs = _rows(db, f"SELECT * FROM {view} ORDER BY {order}")
-            assert ours == theirs and ours
+            assert ours == theirs
+            assert ours or (view == "second_test_success" and name == "workspace")
+    # the second test set's success follows its own rows, not the first test set's
+    rows = _rows(out, "SELECT experiment, sum(successes) FROM second_test_success "
+                      "WHERE experiment LIKE 'exp-%' GROUP BY ALL")  # fmt: skip
+    assert dict(rows)["exp-half"] >= dict(rows)["exp-double"]
+    schema = _rows(out, "SELECT count(*) FROM second_test_success WHERE experiment = 'exp-schema'")
+    assert schema == [(0,)]
 
 
 def test_collect_names_a_missing_views_file(sweep, tmp_path: Path) -> None:
@@ -211,7 +244,8 @@ def test_collect_twice_gives_the_same_content(sweep, tmp_path: Path) -> None:
     collect(root, a, experiments=found)
     collect(root, b, experiments=found)
     for table in ("experiments", "params", "registration", "features", "matches", "methods",
-                  "method_features", "method_success"):  # fmt: skip
+                  "second_test_registration", "variants", "method_features", "method_success",
+                  "second_test_success", "ablation"):  # fmt: skip
         assert _rows(a, f"SELECT * FROM {table}") == _rows(b, f"SELECT * FROM {table}")
 
 

@@ -25,7 +25,8 @@ The database (tables, one row per ...):
   (TIMESTAMP, UTC, DVC's commit time; the report's time for the workspace), ``state``
   (``success``, ``failed``, ``queued``, ``running``), ``loaded`` (BOOLEAN: its rows are in the
   tables), ``reason`` (why not, NULL when loaded), ``lacking`` (the columns, ``table.column``,
-  that an older database did not have and that are NULL in its rows; '' for none),
+  that an older database did not have and that are NULL in its rows, and the optional tables
+  it did not have, by name; '' for none),
   ``changed`` (the params keys that differ from the baseline commit's, ``key=value`` joined by
   ``, ``; '' for none), then every params key as a
   column named by its dotted path (e.g. ``"finetune.variants.transfer.loss.transfer"``; lists
@@ -33,13 +34,16 @@ The database (tables, one row per ...):
 - ``params``: experiment × params key: ``experiment, key, value`` (JSON text), ``number``
   (DOUBLE when the value is a number, else NULL): a GROUP BY over any key without naming its
   column.
-- ``registration``, ``features``, ``matches``, ``methods``, ``runs``: the tables of
-  ``results.duckdb`` (:mod:`xspec.evaluation.results`, same columns), each preceded by
-  ``experiment`` and ``rev``.
-- ``method_features`` and ``method_success``: the views of that name of the project's
-  ``reports/sql/views.sql`` (their one definition, which the report stage creates in
-  ``results.duckdb``), computed on each loaded experiment's rows and stored as tables
-  (``experiment`` first; ``eps`` from each experiment's own run).
+- ``registration``, ``features``, ``matches``, ``methods``, ``runs``, the second test set's
+  ``second_test_registration``, ``second_test_features``, ``second_test_matches``,
+  ``second_test_methods``, and ``variants``: the tables of ``results.duckdb``
+  (:mod:`xspec.evaluation.results`, same columns), each preceded by ``experiment`` and
+  ``rev``. A database that predates the last five tables loads without them (``lacking``
+  names them).
+- ``method_features``, ``method_success``, ``second_test_success`` and ``ablation``: the views
+  of that name of the project's ``reports/sql/views.sql`` (their one definition, which the
+  report stage creates in ``results.duckdb``), computed on each loaded experiment's rows and
+  stored as tables (``experiment`` first; ``eps`` from each experiment's own run).
 
 Collecting twice gives the same content (rows in a fixed order, nothing time-dependent added);
 the file is written to a temporary name and moved into place.
@@ -68,12 +72,19 @@ from xspec.evaluation.results import SCHEMA
 DB = "reports/results.duckdb"
 LOCK = "dvc.lock"
 WORKSPACE = "workspace"
-TABLES = ("registration", "features", "matches", "methods", "runs")
+REQUIRED = ("registration", "features", "matches", "methods", "runs")
+# Tables of later databases: an experiment whose database predates one loads without it (its
+# name in ``lacking``; its views then see it empty).
+OPTIONAL = (
+    "second_test_registration", "second_test_features", "second_test_matches",
+    "second_test_methods", "variants",
+)  # fmt: skip
+TABLES = REQUIRED + OPTIONAL
 
 VIEWS_SQL = "reports/sql/views.sql"
-# The views of VIEWS_SQL this database holds per experiment; its others read tables it does not
-# collect (the second test set's, variants).
-VIEWS = ("method_features", "method_success")
+# The views of VIEWS_SQL this database holds per experiment (test_set_success is the union of
+# the two success views).
+VIEWS = ("method_features", "method_success", "second_test_success", "ablation")
 SCRATCH = "per_experiment"  # the schema VIEWS_SQL runs in while the database is built
 
 
@@ -334,8 +345,8 @@ def _columns(con: duckdb.DuckDBPyConnection, catalog: str, table: str) -> list[s
 def _load(
     con: duckdb.DuckDBPyConnection, name: str, rev: str, blob: bytes, tmp: Path
 ) -> tuple[str, str]:
-    """Copy one experiment's rows; returns (why they could not be read or '', the columns its
-    older database lacks, NULL here, or '')."""
+    """Copy one experiment's rows; returns (why they could not be read or '', the columns, or
+    the optional tables, its older database lacks (NULL or empty here), or '')."""
     path = tmp / "experiment.duckdb"
     path.write_bytes(blob)
     try:
@@ -344,13 +355,17 @@ def _load(
         path.unlink()
         return f"{DB} of {rev[:7]} is not a readable DuckDB database: {err}", ""
     own = con.execute("SELECT current_database()").fetchone()[0]
-    lacking = []
+    lacking, present = [], []
     for table in TABLES:
         theirs = set(_columns(con, "src", table))
+        if not theirs and table in OPTIONAL:
+            lacking.append(table)
+            continue
+        present.append(table)
         lacking += [f"{table}.{c}" for c in _columns(con, own, table)[2:] if c not in theirs]
     try:
         con.execute("BEGIN")
-        for table in TABLES:
+        for table in present:
             con.execute(
                 f"INSERT INTO {table} BY NAME SELECT ? AS experiment, ? AS rev, * FROM src.{table}",
                 [name, rev],
