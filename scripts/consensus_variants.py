@@ -321,17 +321,20 @@ def magsac(turn: Turn, s: Settings) -> np.ndarray | None:
     return hom
 
 
-def refined(turn: Turn, s: Settings) -> np.ndarray | None:
-    return paper(replace(turn, dst=turn.refined), s)
+def refined_matches(turn: Turn, s: Settings) -> Turn:
+    """``refine``'s matches: the pseudo-targets moved by the descriptor correlation."""
+    return replace(turn, dst=turn.refined)
 
 
-def bound(turn: Turn, s: Settings) -> np.ndarray | None:
+def bounded_matches(turn: Turn, s: Settings) -> Turn:
+    """``bound``'s matches: those within ``BOUND_NEAR`` px of the truth placed on it, plus
+    N(0, ``BOUND_SIGMA``) noise (seeded by the RANSAC seed)."""
     near = turn.errors() < BOUND_NEAR
     rng = np.random.default_rng(s.seed)
-    dst = turn.dst.copy()
+    dst = turn.dst.astype(np.float64)
     noise = rng.normal(0.0, BOUND_SIGMA, (int(near.sum()), 2))
     dst[near] = _apply(turn.truth, turn.src[near]) + noise
-    return paper(replace(turn, dst=dst), s)
+    return replace(turn, dst=dst.astype(turn.dst.dtype))
 
 
 def oracle(turn: Turn, s: Settings) -> np.ndarray | None:
@@ -346,9 +349,14 @@ ESTIMATORS: dict[str, Estimator] = {
     "wcount": two_stage("wcount"),
     "sim2": two_stage("count", wide_sample_size=2),
     "magsac": magsac,
-    "refine": refined,
-    "bound": bound,
+    "refine": paper,
+    "bound": paper,
     "oracle": oracle,
+}
+# Variants that change the matches before the study's pipeline runs on them.
+MATCHES: dict[str, Callable[[Turn, Settings], Turn]] = {
+    "refine": refined_matches,
+    "bound": bounded_matches,
 }
 
 
@@ -361,15 +369,17 @@ def inlier_count(hom: np.ndarray | None, turn: Turn, dst: np.ndarray, threshold:
 
 
 def pair_result(turns: list[Turn], name: str, s: Settings) -> float:
-    """The pair's corner error with the rotation search: the turn with the most inliers."""
+    """The pair's corner error with the rotation search: the turn whose estimate has the most
+    inliers among the matches it was estimated from."""
     best_count, best_ace = -2, math.inf
     for turn in turns:
+        if name in MATCHES:
+            turn = MATCHES[name](turn, s)
         hom = ESTIMATORS[name](turn, s)
-        dst = turn.refined if name == "refine" else turn.dst
         if name == "oracle":  # the truth's turn: the most matches within the threshold
             count = int((turn.errors() < s.threshold).sum()) if hom is not None else -1
-        else:
-            count = inlier_count(hom, turn, dst, s.threshold)
+        else:  # on the matches the estimate came from
+            count = inlier_count(hom, turn, turn.dst, s.threshold)
         if count > best_count:
             best_count, best_ace = count, pair_ace(hom, turn.truth, turn.size)
     return best_ace
