@@ -67,18 +67,16 @@ import duckdb
 import yaml
 
 from xspec.errors import UserError
-from xspec.evaluation.results import SCHEMA
+from xspec.evaluation.results import SCHEMA, SECOND_TEST
 
 DB = "reports/results.duckdb"
 LOCK = "dvc.lock"
 WORKSPACE = "workspace"
 REQUIRED = ("registration", "features", "matches", "methods", "runs")
-# Tables of later databases: an experiment whose database predates one loads without it (its
-# name in ``lacking``; its views then see it empty).
-OPTIONAL = (
-    "second_test_registration", "second_test_features", "second_test_matches",
-    "second_test_methods", "variants",
-)  # fmt: skip
+# Tables of later databases (the second test set's, with the first's names prefixed, and
+# variants): an experiment whose database predates one loads without it (its name in
+# ``lacking``; its views then see it empty).
+OPTIONAL = tuple(SECOND_TEST + t for t in REQUIRED[:4]) + ("variants",)
 TABLES = REQUIRED + OPTIONAL
 
 VIEWS_SQL = "reports/sql/views.sql"
