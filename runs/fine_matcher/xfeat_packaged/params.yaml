@@ -1,0 +1,10 @@
+weights: models/xfeat_packaged.pt
+name: xfeat_packaged
+params: params.yaml
+split: data/split.json
+epochs: 4
+passes: 3
+batch: 2048
+lr: 0.0001
+rotation: 0.785
+seed: 0
