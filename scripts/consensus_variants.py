@@ -199,6 +199,9 @@ def fine_turns(
 ) -> dict[str, Turn]:  # fmt: skip
     """The matches of ``grid``, ``xfeat_star`` and ``fine`` for one turn."""
     (d, sh, sw), (_, th, tw) = src_raw.shape, tgt_raw.shape
+    if len(base.s_k) != sh * sw:
+        raise SystemExit(f"the variants {', '.join(FINE)} take one keypoint per 8x8 cell: "
+                         "evaluate.weighted.window must be 8")  # fmt: skip
     src_f, tgt_f = src_raw.reshape(d, -1).T, tgt_raw.reshape(d, -1).T  # (N, 64), (M, 64)
     cosine, best = (F.normalize(src_f, dim=-1) @ F.normalize(tgt_f, dim=-1).T).max(dim=-1)
     target = _cells(th, tw)[best]
