@@ -261,32 +261,33 @@ def test_repro_renders_predicts_and_reports_the_second_test_set(project: Path) -
 
 
 def test_sweep_experiments_collected_into_duckdb(project: Path, tmp_path: Path) -> None:
-    """`xspec experiments sweep` queues a grid over one loss weight as DVC experiments and runs
-    it (only that variant's fine-tuning and what reads it); `xspec experiments collect` puts
-    both experiments' per-pair rows, read from their commits, beside the workspace's, with
-    their params, and the success rates equal each experiment's own metrics/report.json."""
+    """`xspec experiments sweep` queues an experiment on one loss weight and runs it in DVC's
+    temporary copy of the project (only that variant's fine-tuning and what reads it); `xspec
+    experiments collect` puts its per-pair rows, read from its commit, beside the workspace's,
+    with their params, and the success rates equal each one's own metrics/report.json. (One
+    value, not a grid: DVC expands grids itself, and ``sweep_commands`` is tested on one; a
+    second experiment would add two minutes of CI.)"""
     key = "finetune.variants.transfer.loss.transfer"
     _run(["git", "add", "-A"], project)  # experiments are queued on a commit of the study
     _run(["git", "-c", "user.name=ci", "-c", "user.email=ci@localhost", "commit", "-qm", "repro"],
          project)  # fmt: skip
     out = _run(
-        ["xspec", "experiments", "sweep", "transfer", "transfer=0.5,2.0", "--name", "lt",
-         "--run"],
+        ["xspec", "experiments", "sweep", "transfer", "transfer=0.5", "--name", "lt", "--run"],
         project,
-    )  # fmt: skip
+    )
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
     assert "finetune@transfer" in ran, out
     assert ran <= {"finetune@transfer", "predict@transfer", "score", "report"}
     db = tmp_path / "experiments.duckdb"
     out = _run(["xspec", "experiments", "collect", "--out", str(db)], project)
-    assert "3 of 3 experiments loaded" in out
+    assert "2 of 2 experiments loaded" in out
     rows = _query_json(
         project, db,
-        f'SELECT experiment, rev, loaded, "{key}" AS weight FROM experiments ORDER BY experiment',
+        f'SELECT experiment, rev, loaded, "{key}" AS weight FROM experiments ORDER BY weight',
     )  # fmt: skip
-    assert [(r["experiment"], r["loaded"], r["weight"]) for r in rows] == [
-        ("lt-1", True, 0.5), ("lt-2", True, 2.0), ("workspace", True, 1.0)
-    ]  # fmt: skip
+    assert [(r["loaded"], r["weight"]) for r in rows] == [(True, 0.5), (True, 1.0)]
+    swept = rows[0]["experiment"]
+    assert swept.startswith("lt") and rows[1]["experiment"] == "workspace"
     success = _query_json(
         project, db,
         "SELECT experiment, method, pipeline, eps, success FROM method_success "
@@ -311,7 +312,7 @@ def test_sweep_experiments_collected_into_duckdb(project: Path, tmp_path: Path) 
         _run(["xspec", "experiments", "success", "--db", str(db), "--format", "json"], project)
     )
     weights = {r["experiment"]: r["lambda_t"] for r in sweep if r["method"] == "transfer"}
-    assert weights == {"lt-1": 0.5, "lt-2": 2.0, "workspace": 1.0}
+    assert weights == {swept: 0.5, "workspace": 1.0}
     assert all(r["low"] <= r["success"] <= r["high"] for r in sweep)
     _run(["xspec", "query", "--file", "reports/sql/sweep_pairs.sql", "--db", str(db)], project)
 
