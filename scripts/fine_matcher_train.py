@@ -152,9 +152,9 @@ def main() -> None:
         start = validate()
         live.log_metric("val/median_px", start)
         live.log_metric("train/samples", len(offset))
-        live.next_step()
         centre = float(val_samples[2].norm(dim=-1).median())  # every offset predicted 0
         live.log_metric("val/median_px_cell_centre", centre)
+        live.next_step()
         print(f"{len(offset)} training samples, {len(val_samples[2])} validation samples; "
               f"validation median {start:.2f} px (the wheel's MLP), {centre:.2f} px at the "
               "cell centres", flush=True)  # fmt: skip
@@ -168,11 +168,12 @@ def main() -> None:
                 loss.backward()
                 optimiser.step()
                 losses.append(float(loss.detach()))
+            median = validate()
             live.log_metric("train/loss", float(np.mean(losses)))
-            live.log_metric("val/median_px", validate())
+            live.log_metric("val/median_px", median)
             live.next_step()
             print(f"pass {step_pass}: loss {np.mean(losses):.3f}, validation median "
-                  f"{validate():.2f} px", flush=True)  # fmt: skip
+                  f"{median:.2f} px", flush=True)  # fmt: skip
     torch.save(mlp.state_dict(), out / "fine_matcher.pt")
     print(f"{len(offset)} training samples from {len(train)} pairs x {args.epochs} crops; "
           f"wrote {out / 'fine_matcher.pt'}")  # fmt: skip

@@ -265,8 +265,8 @@ def test_sweep_experiments_collected_into_duckdb(project: Path, tmp_path: Path) 
     temporary copy of the project (only that variant's fine-tuning and what reads it); `xspec
     experiments collect` puts its per-pair rows, read from its commit, beside the workspace's,
     with their params, and the success rates equal each one's own metrics/report.json. (One
-    value, not a grid: DVC expands grids itself, and ``sweep_commands`` is tested on one; a
-    second experiment would add two minutes of CI.)"""
+    value, not a grid, to keep CI short: DVC expands grids itself, and ``sweep_commands`` is
+    tested on one.)"""
     key = "finetune.variants.transfer.loss.transfer"
     _run(["git", "add", "-A"], project)  # experiments are queued on a commit of the study
     _run(["git", "-c", "user.name=ci", "-c", "user.email=ci@localhost", "commit", "-qm", "repro"],
