@@ -1,5 +1,8 @@
 # A complete params file for a tiny end-to-end run (tests/test_e2e.py copies it over params.yaml
 # in a temporary copy of the project and runs `dvc repro`). Every stage's section belongs here.
+# Every stage costs ~10 s of Python and DVC start-up on a 2-core CI machine, whatever its work,
+# so each kind of stage and method appears once or twice, not every variant of the default:
+# the combined task losses and a second detection threshold are left to params.yaml.
 data:
   source: synthetic
   train_images: data/synthetic/training.hdf5
@@ -55,8 +58,6 @@ finetune:
     transfer: {init: multipoint_w, loss: {transfer: 1.0, descriptor: 1.0, detector: 1.0}}
     corner: {init: multipoint_w, loss: {corner: 1.0, descriptor: 1.0, detector: 1.0}}
     frobenius: {init: multipoint_w, loss: {frobenius: 1.0, descriptor: 1.0, detector: 1.0}}
-    transfer_corner: {init: multipoint_w, loss: {transfer: 1.0, corner: 1.0, descriptor: 1.0, detector: 1.0}}
-    transfer_frobenius: {init: multipoint_w, loss: {transfer: 1.0, frobenius: 1.0, descriptor: 1.0, detector: 1.0}}
     xfeat_transfer: {init: xfeat_thermal, descriptor_loss: dual_softmax, loss: {transfer: 1.0, descriptor: 1.0, detector: 0.0}, train: {freeze_batchnorm: true}}
 
 evaluate:
@@ -89,10 +90,7 @@ evaluate:
     transfer: {kind: learned, source: models/finetune/transfer.pt, pipelines: [classical, weighted]}
     corner: {kind: learned, source: models/finetune/corner.pt, pipelines: [weighted]}
     frobenius: {kind: learned, source: models/finetune/frobenius.pt, pipelines: [weighted]}
-    transfer_corner: {kind: learned, source: models/finetune/transfer_corner.pt, pipelines: [weighted]}
-    transfer_frobenius: {kind: learned, source: models/finetune/transfer_frobenius.pt, pipelines: [weighted]}
     multipoint_t5e_3: {kind: learned, source: models/finetune/multipoint.pt, pipelines: [classical], options: {threshold: 0.005}}
-    multipoint_t1_5e_3: {kind: learned, source: models/finetune/multipoint.pt, pipelines: [classical], options: {threshold: 0.0015}}
 
 second_test:
   seed: 4

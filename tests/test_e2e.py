@@ -261,12 +261,12 @@ def test_repro_renders_predicts_and_reports_the_second_test_set(project: Path) -
 
 
 def test_sweep_experiments_collected_into_duckdb(project: Path, tmp_path: Path) -> None:
-    """`xspec experiments sweep` queues an experiment on one loss weight and runs it in DVC's
-    temporary copy of the project (only that variant's fine-tuning and what reads it); `xspec
-    experiments collect` puts its per-pair rows, read from its commit, beside the workspace's,
-    with their params, and the success rates equal each one's own metrics/report.json. (One
-    value, not a grid, to keep CI short: DVC expands grids itself, and ``sweep_commands`` is
-    tested on one.)"""
+    """`xspec experiments sweep` queues an experiment on one loss weight (`dvc exp run -S` on
+    that key) and runs it in DVC's temporary copy of the project: only that variant's
+    fine-tuning and what reads it rerun, no other variant. `xspec experiments collect` puts
+    its per-pair rows, read from its commit, beside the workspace's, with their params, and the
+    success rates equal each one's own metrics/report.json. (One value, not a grid, to keep CI
+    short: DVC expands grids itself, and ``sweep_commands`` is tested on one.)"""
     key = "finetune.variants.transfer.loss.transfer"
     _run(["git", "add", "-A"], project)  # experiments are queued on a commit of the study
     _run(["git", "-c", "user.name=ci", "-c", "user.email=ci@localhost", "commit", "-qm", "repro"],
@@ -334,16 +334,3 @@ def test_exp_run_threshold_rescores_without_networks(project: Path) -> None:
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
     assert ran == {"score", "second_test_score", "report"}
     assert correct() <= before
-
-
-def test_exp_run_set_param_reruns_only_that_variant(project: Path) -> None:
-    """`dvc exp run -S` on one variant's loss weight runs that stage and what reads its output
-    (its evaluation, the report), nothing else (runs last: it leaves the experiment's params in
-    the workspace)."""
-    out = _run(["dvc", "exp", "run", "-S", "finetune.variants.transfer.loss.transfer=0.5"], project)
-    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
-    assert "finetune@transfer" in ran
-    # Downstream stages rerun only if the kept network changed; no other variant reruns.
-    assert ran <= {"finetune@transfer", "predict@transfer", "score", "report"}
-    assert yaml.safe_load((project / "params.yaml").read_text())["finetune"]["variants"][
-        "transfer"]["loss"]["transfer"] == 0.5  # fmt: skip

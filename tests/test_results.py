@@ -31,7 +31,7 @@ from xspec.evaluation.score import (
     write_rows,
 )
 from xspec.methods.base import Features
-from xspec.params import EvalThresholds, Params, validate_params
+from xspec.params import EvalThresholds, Params, read_yaml, validate_params
 from xspec.registration.interface import Estimate
 from xspec.report.tables import run_sql_file
 
@@ -90,8 +90,22 @@ def _registration(method: str, pipeline: str, pair: str, ace: float) -> dict:
     }  # fmt: skip
 
 
+# In the default's params but not the tiny e2e study's (each is one more DVC stage there).
+FULL_ONLY = {
+    "finetune": ("transfer_corner", "transfer_frobenius"),
+    "evaluate": ("transfer_corner", "transfer_frobenius", "multipoint_t1_5e_3"),
+}
+
+
 def _params(root: Path, checkpoint: Path | None) -> Params:
+    """The tiny params with the default's combined task losses and its third detection
+    threshold, so that Tables III and IV have every row kind."""
     raw = tiny_params()
+    default = read_yaml(ROOT / "params.yaml")
+    for name in FULL_ONLY["finetune"]:
+        raw["finetune"]["variants"][name] = default["finetune"]["variants"][name]
+    for name in FULL_ONLY["evaluate"]:
+        raw["evaluate"]["methods"][name] = default["evaluate"]["methods"][name]
     methods = raw["evaluate"]["methods"]
     if checkpoint is not None:
         methods["transfer"]["source"] = str(checkpoint)
