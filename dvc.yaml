@@ -179,6 +179,41 @@ stages:
             cache: false
             x: step
 
+  # Each method's share of evaluate (the protocol, its entry, its pipelines' settings), one
+  # file per method: predict@<method> depends on its file, not on all of evaluate, so a change
+  # of evaluate.weighted leaves the classical-only methods as they are (their files hash the
+  # same and DVC skips them).
+  predict_settings:
+    cmd: python stages/predict_settings.py --params params.yaml --out results/settings
+    deps:
+      - stages/predict_settings.py
+      - xspec/__init__.py
+      - xspec/errors.py
+      - xspec/evaluation/__init__.py
+      - xspec/evaluation/metrics.py
+      - xspec/evaluation/settings.py
+      - xspec/geometry.py
+      - xspec/methods
+      - xspec/model/__init__.py
+      - xspec/model/fold.py
+      - xspec/model/io.py
+      - xspec/model/network.py
+      - xspec/model/xfeat.py
+      - xspec/params.py
+      - xspec/registration
+      - xspec/registry.py
+    params:
+      - evaluate.seed
+      - evaluate.fast_inference
+      - evaluate.source_spectrum
+      - evaluate.max_pairs
+      - evaluate.homography
+      - evaluate.classical
+      - evaluate.weighted
+      - evaluate.methods
+    outs:
+      - results/settings
+
   # Each method once over the test protocol: features, matches and estimates, exported to
   # results/predict/<method>/predictions.h5 (no metric is computed here).
   predict:
@@ -186,7 +221,7 @@ stages:
     do:
       cmd: >-
         python stages/predict.py --params params.yaml --method ${key} --split data/split.json
-        --out results/predict/${key}
+        --settings results/settings/${key}.json --out results/predict/${key}
       deps:
         - stages/predict.py
         - xspec/__init__.py
@@ -201,6 +236,7 @@ stages:
         - xspec/evaluation/protocol.py
         - xspec/evaluation/results.py
         - xspec/evaluation/runner.py
+        - xspec/evaluation/settings.py
         - xspec/geometry.py
         - xspec/methods
         - xspec/model/__init__.py
@@ -214,15 +250,7 @@ stages:
         - data/split.json
         - ${data.test_images}
         - ${item.source}
-      params:
-        - evaluate.seed
-        - evaluate.fast_inference
-        - evaluate.source_spectrum
-        - evaluate.max_pairs
-        - evaluate.homography
-        - evaluate.classical
-        - evaluate.weighted
-        - evaluate.methods.${key}
+        - results/settings/${key}.json
       outs:
         - results/predict/${key}
 

@@ -21,9 +21,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--method", required=True)
     parser.add_argument("--split", required=True, help="the split manifest (JSON)")
     parser.add_argument("--out", required=True, help="folder of the predictions file")
+    parser.add_argument(
+        "--settings",
+        help="the method's settings file (results/settings/<method>.json, the DVC dependency "
+        "that stands for its params); checked against --params before any work",
+    )
     args = parser.parse_args(argv)
     params = load_params(args.params)
     spec = pick(params.evaluate.methods, args.method, "evaluate.methods", args.params)
+    if args.settings is not None:
+        from xspec.evaluation.settings import check_settings
+
+        check_settings(args.settings, args.method, params.evaluate, args.params)
 
     from xspec.data.split import read_split
     from xspec.evaluation.runner import predict_method

@@ -145,7 +145,7 @@ def test_a_missing_checkpoint_dependency_is_found() -> None:
 def test_second_test_stages_read_the_params_predict_and_score_read() -> None:
     """The second test set is predicted and scored as the first: the same evaluate keys."""
     stages = _stages()
-    predict = {k for k in stages["predict"]["params"] if "${" not in k}
+    predict = set(stages["predict_settings"]["params"])  # what predict@<method> reads
     assert predict <= set(stages["second_test"]["params"])
     assert "evaluate.methods" in stages["second_test"]["params"]  # every method's entry
     score = set(stages["score"]["params"]) - {"evaluate.methods"}
@@ -153,3 +153,27 @@ def test_second_test_stages_read_the_params_predict_and_score_read() -> None:
     assert {"second_test", "synthesize.height", "synthesize.width"} <= set(
         stages["second_test"]["params"]
     )
+
+
+def test_predict_reads_its_params_through_its_settings_file() -> None:
+    """predict@<method> has no params of its own: it depends on the file predict_settings
+    writes for it, and predict_settings depends on every key that file is made of (the
+    protocol, the methods' entries, each registered pipeline's section of evaluate)."""
+    from xspec.evaluation.settings import PROTOCOL
+    from xspec.params import EvaluateParams
+    from xspec.registration.interface import PIPELINES
+
+    stages = _stages()
+    predict = stages["predict"]
+    assert "params" not in predict
+    assert "results/settings/${key}.json" in predict["deps"]
+    assert "--settings results/settings/${key}.json" in predict["cmd"]
+    sections = EvaluateParams.model_fields
+    pipelines = {f"evaluate.{name}" for name in PIPELINES.names() if name in sections}
+    assert pipelines == {"evaluate.classical", "evaluate.weighted"}
+    assert set(stages["predict_settings"]["params"]) == {
+        *(f"evaluate.{k}" for k in PROTOCOL),
+        "evaluate.methods",
+        *pipelines,
+    }
+    assert stages["predict_settings"]["outs"] == ["results/settings"]

@@ -134,11 +134,34 @@ def test_repro_is_up_to_date_and_params_rerun_only_dependents(project: Path) -> 
     assert _changed_stages(project, weighted_pretrain) == {"pretrain@multipoint_w"}
     # A metric threshold rescores the predictions; no network, no predict stage reruns.
     assert _changed_stages(project, correct_px) == {"score", "second_test_score", "report"}
-    # sift is in second_test.methods too
+    # sift's settings file changes (predict@sift reruns when it does); sift is in
+    # second_test.methods too
     assert _changed_stages(project, sift_option) == {
-        "predict@sift", "score", "second_test", "report"
+        "predict_settings", "score", "second_test", "report"
     }  # fmt: skip
     assert _changed_stages(project, second_seed) == {"second_test", "report"}
+
+
+def test_a_weighted_pipeline_change_reruns_only_the_methods_on_it(project: Path) -> None:
+    """After predict_settings has rewritten the methods' settings files for a new
+    evaluate.weighted, the predict stages whose file changed are the methods on the weighted
+    pipeline; the classical-only ones (baselines and a learned threshold variant) stay."""
+    params = project / "params.yaml"
+    text = params.read_text()
+    raw = yaml.safe_load(text)
+    raw["evaluate"]["weighted"]["temperature"] = 0.02
+    params.write_text(yaml.safe_dump(raw))
+    try:
+        _run(["dvc", "repro", "predict_settings"], project)
+        changed = set(json.loads(_run(["dvc", "status", "--json"], project)))
+    finally:
+        params.write_text(text)
+        _run(["dvc", "repro", "predict_settings"], project)
+    weighted = {n for n, m in raw["evaluate"]["methods"].items() if "weighted" in m["pipelines"]}
+    assert weighted and "multipoint_t5e_3" not in weighted
+    # second_test and report read evaluate.weighted themselves (one stage each)
+    assert changed == {f"predict@{n}" for n in weighted} | {"second_test", "report"}
+    assert "up to date" in _run(["dvc", "status"], project)
 
 
 def test_repro_finetunes_every_variant(project: Path) -> None:
