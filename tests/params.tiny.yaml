@@ -2,7 +2,7 @@
 # in a temporary copy of the project and runs `dvc repro`). Every stage's section belongs here.
 # Every stage costs ~10 s of Python and DVC start-up on a 2-core CI machine, whatever its work,
 # so each kind of stage and method appears once or twice, not every variant of the default:
-# the combined task losses and a second detection threshold are left to params.yaml.
+# the combined task losses and the third detection threshold are left to params.yaml.
 data:
   source: synthetic
   train_images: data/synthetic/training.hdf5
