@@ -30,12 +30,8 @@ def method_settings(name: str, evaluate: EvaluateParams) -> dict[str, Any]:
     :data:`PROTOCOL` keys), ``method`` (its ``evaluate.methods`` entry) and ``pipelines`` (each
     of its pipelines' settings, in its order)."""
     spec = evaluate.methods[name]
-    protocol = {}
-    for key in PROTOCOL:
-        value = getattr(evaluate, key)
-        protocol[key] = value.model_dump(mode="json") if hasattr(value, "model_dump") else value
     return {
-        "protocol": protocol,
+        "protocol": evaluate.model_dump(mode="json", include=set(PROTOCOL)),
         "method": {"name": name, **spec.model_dump(mode="json")},
         "pipelines": {
             p: pipeline_settings(p, evaluate).model_dump(mode="json") for p in spec.pipelines
