@@ -75,6 +75,7 @@ stages:
         - xspec/training/device.py
         - xspec/training/distributed.py
         - xspec/training/early_stopping.py
+        - xspec/training/interpolation.py
         - xspec/training/live.py
         - xspec/training/loop.py
         - xspec/training/losses.py

@@ -99,7 +99,10 @@ pretrain:
     # MultiPoint-W's weighted detector loss (lambda_K = 1, as the paper's MultiPoint-W): on 92
     # held-out pairs the weighted pipeline registers 34 with it against 29 without (README,
     # "Teaching the keypoint head too"). Recipe and learning curves: README, "XFeat backbone".
-    # The same network untrained is the stage xfeat_packaged (the reference).
+    # The same network untrained is the stage xfeat_packaged (the reference). The saved network
+    # is 0.25 packaged + 0.75 trained weights (WiSE-FT): on 96 validation pairs rendered at hours
+    # no training or test flight has, alpha 0, 0.25, 0.5, 0.75, 1 register 31.7, 33.7, 34.7,
+    # 37.0, 33.7 at 10 px (mean of 3 RANSAC seeds; README, "Weight interpolation").
     xfeat_thermal:
       architecture: xfeat
       weighted_detector: true
@@ -107,6 +110,7 @@ pretrain:
       descriptor_loss: dual_softmax
       train: {epochs: 20, lr: 0.0003, freeze_batchnorm: true}
       augment: {rotation: 0.785}
+      weight_interpolation: 0.75
 
 # Task-oriented fine-tuning (stages finetune@<variant>), every variant with the same loop and
 # epochs. Paper: Adam lr 1e-5, batch 32, 1000 epochs, early stopping on validation registration

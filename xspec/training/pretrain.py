@@ -14,6 +14,7 @@ from xspec.model.io import build_model
 from xspec.model.network import MultiPoint, init_detector_prior, logits_to_heatmap
 from xspec.params import AugmentParams, Params
 from xspec.training.device import Batch
+from xspec.training.interpolation import initial_weights, interpolate_weights
 from xspec.training.loop import FitResult, Run, fit
 from xspec.training.losses import (
     descriptor_loss,
@@ -134,12 +135,17 @@ def initial_network(params: Params, variant: str) -> nn.Module:
 def pretrain(
     params: Params, variant: str, split: Split, checkpoint: Path, live_dir: Path
 ) -> tuple[nn.Module, FitResult]:
-    """Train one pretraining variant (or resume it) and return the network."""
-    cfg = params.pretrain.variants[variant].train.apply(params.pretrain.train)
-    augment = params.pretrain.variants[variant].augment.apply(params.augment)
+    """Train one pretraining variant (or resume it) and return the network: the trained one,
+    or with ``weight_interpolation`` < 1 the interpolation between the initial and the trained
+    weights (:mod:`xspec.training.interpolation`; the checkpoint and the validation log hold the
+    trained network)."""
+    spec = params.pretrain.variants[variant]
+    cfg = spec.train.apply(params.pretrain.train)
+    augment = spec.augment.apply(params.augment)
     torch.manual_seed(cfg.seed)
     model = initial_network(params, variant)
-    architecture = params.pretrain.variants[variant].architecture
+    initial = initial_weights(model) if spec.weight_interpolation < 1.0 else None
+    architecture = spec.architecture
     run_config = {
         "stage": f"pretrain@{variant}",
         "model": params.model.model_dump() if architecture == "multipoint" else architecture,
@@ -147,7 +153,7 @@ def pretrain(
         "loss": params.loss.model_dump(),
         "pretrain": params.pretrain.model_dump(exclude={"variants", "train"}),
         "train": cfg.model_dump(),
-        "variant": params.pretrain.variants[variant].model_dump(),
+        "variant": spec.model_dump(exclude={"weight_interpolation"}),
         "train_keys": split.train.keys,
         "val_keys": split.val.keys,
     }
@@ -160,4 +166,6 @@ def pretrain(
         Run(run_config, checkpoint, live_dir),
         Validation(metrics=detection_metrics),
     )
+    if initial is not None:
+        interpolate_weights(model, initial, spec.weight_interpolation)
     return model, result

@@ -1,0 +1,137 @@
+"""Weight interpolation (WiSE-FT) between XFeat's packaged weights and ours, judged at hours
+that no training or test flight has.
+
+    python scripts/weight_interpolation.py models/pretrain/xfeat_thermal.ckpt \
+        [--root /tmp/weight_interpolation] [--alphas 0 0.25 0.5 0.75 1] [--seeds 3]
+
+The held-out validation pairs of the split come from the training flights, at their hours; the
+test sets' flights have other hours, and there our training's lead on those pairs did not hold
+(README, "Held-out validation and the test sets disagree"). So this renders a validation set of
+its own (:data:`FLIGHTS`, seed :data:`SEED`: four flights at 9:00, 13:30, 18:18 and 21:00, 24
+pairs each, at ``synthesize``'s size) into ``ROOT/valhours``, writes the networks
+theta_0 + alpha (theta - theta_0) of the packaged weights theta_0 and the trained theta
+(:func:`xspec.training.interpolation.interpolate_weights`) to ``ROOT/alpha_<a>.pt``, and runs
+the study's weighted pipeline on them with ``scripts/consensus_variants.py --variants paper``
+(every pair, rotation search, ``--seeds`` RANSAC seeds; logs ``ROOT/alpha_<a>.log``). Prints the
+successes at 10 px per alpha, seed and flight. Never reads either test set.
+
+``trained``: the trained network, a ``.pt`` or the pretraining stage's training checkpoint
+(``models/pretrain/xfeat_thermal.ckpt`` holds the trained weights; the stage's ``.pt`` is
+already interpolated when ``weight_interpolation`` < 1). The README's "Weight interpolation"
+gives the run (logs in ``runs/weight_interpolation/``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from xspec.data.generate import FILE_NAMES, generate_test_set
+from xspec.data.hdf5 import check_image_file
+from xspec.model.io import load_model, model_from_checkpoint, save_weights
+from xspec.model.xfeat import XFeatBackbone
+from xspec.params import FlightParams, load_params
+from xspec.training.interpolation import initial_weights, interpolate_weights
+
+SEED = 2  # synthesize.seed is 0, second_test.seed 1
+# Hours between the training flights' (8, 12.5, 15.5, 19.3, 22.5) and apart from the test sets'
+# (10, 17.5; 7, 16.5).
+FLIGHTS = [
+    FlightParams(name="v01_morning9", hour=9.0, split="test", pairs=24, haze=0.12),
+    FlightParams(name="v02_noon13", hour=13.5, split="test", pairs=24, haze=0.10),
+    FlightParams(name="v03_evening18", hour=18.3, split="test", pairs=24, haze=0.15),
+    FlightParams(name="v04_night21", hour=21.0, split="test", pairs=24, haze=0.10),
+]
+CONSENSUS = Path(__file__).resolve().parent / "consensus_variants.py"
+PAIR_LINE = re.compile(r"^(\S+)_\d{5} paper=(\S+)$")
+
+
+def render(root: Path, params_path: str) -> Path:
+    """The validation set and a split manifest whose ``val`` is all of it."""
+    synth = load_params(params_path).synthesize
+    data = root / "valhours"
+    if not (data / FILE_NAMES["test_images"]).is_file():
+        generate_test_set(SEED, synth.height, synth.width, FLIGHTS, data)
+    images, labels = data / FILE_NAMES["test_images"], data / FILE_NAMES["test_labels"]
+    subset = {"images": str(images), "labels": str(labels), "keys": list(check_image_file(images))}
+    split = root / "split_valhours.json"
+    split.write_text(json.dumps({"source": "synthetic", "train": subset, "val": subset,
+                                 "test": subset}))  # fmt: skip
+    return split
+
+
+def trained_network(path: str) -> nn.Module:
+    """The network of a weights file, or of this project's own training checkpoint (which
+    :func:`load_model` refuses, as it pickles RNG states: read here with ``weights_only=False``,
+    for a file the pretraining stage wrote)."""
+    if path.endswith(".ckpt"):
+        return model_from_checkpoint(torch.load(path, weights_only=False), name=path)
+    return load_model(path)
+
+
+def successes(log: Path, px: float) -> dict[str, list[int]]:
+    """flight -> successes at ``px`` per seed, from a consensus_variants log."""
+    out: dict[str, list[int]] = defaultdict(list)
+    for line in log.read_text().splitlines():
+        m = PAIR_LINE.match(line)
+        if not m:
+            continue
+        hits = [e != "F" and float(e) < px for e in m.group(2).split("/")]
+        counts = out[m.group(1)] or [0] * len(hits)
+        out[m.group(1)] = [c + h for c, h in zip(counts, hits, strict=True)]
+    return dict(out)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("trained", help="the trained network (.pt, or the pretraining .ckpt)")
+    ap.add_argument("--params", default="params.yaml")
+    ap.add_argument("--root", default="/tmp/weight_interpolation")
+    ap.add_argument("--alphas", type=float, nargs="+", default=[0.0, 0.25, 0.5, 0.75, 1.0])
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--success", type=float, default=10.0, help="px")
+    args = ap.parse_args()
+
+    root = Path(args.root)
+    root.mkdir(parents=True, exist_ok=True)
+    split = render(root, args.params)
+    trained = trained_network(args.trained)
+    if not isinstance(trained, XFeatBackbone):
+        sys.exit(f"{args.trained}: not an XFeat network; theta_0 here is XFeat's packaged weights")
+    packaged = initial_weights(XFeatBackbone(pretrained=True))
+    rows = []
+    for alpha in args.alphas:
+        net = trained_network(args.trained)
+        interpolate_weights(net, packaged, alpha)
+        weights, log = root / f"alpha_{alpha:g}.pt", root / f"alpha_{alpha:g}.log"
+        save_weights(weights, net)
+        cmd = [sys.executable, str(CONSENSUS), str(weights), "--params", args.params,
+               "--split", str(split), "--pairs", str(sum(f.pairs for f in FLIGHTS)),
+               "--variants", "paper", "--seeds", str(args.seeds),
+               "--success", str(args.success)]  # fmt: skip
+        with log.open("w") as f:
+            subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, check=True)
+        flights = successes(log, args.success)
+        total = [sum(c) for c in zip(*flights.values(), strict=True)]
+        rows.append((alpha, total, flights))
+        print(f"alpha {alpha:g}: {total} (mean {sum(total) / len(total):.1f})", flush=True)
+    print(f"\nsuccesses at {args.success:g} px of {sum(f.pairs for f in FLIGHTS)} per RANSAC seed")
+    names = sorted(rows[0][2])
+    print("| alpha | " + " | ".join(names) + " | all | mean |")
+    print("| --- " * (len(names) + 3) + "|")
+    for alpha, total, flights in rows:
+        cells = " | ".join(", ".join(map(str, flights[n])) for n in names)
+        print(f"| {alpha:g} | {cells} | {', '.join(map(str, total))} | "
+              f"{sum(total) / len(total):.1f} |")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
