@@ -95,3 +95,23 @@ def test_pretraining_saves_the_interpolated_network_from_the_same_run(
         if packaged[k].is_floating_point():
             expected = (packaged[k] + trained[f"net.{k}"]) / 2
             torch.testing.assert_close(mid[f"net.{k}"], expected, rtol=0, atol=1e-6)
+
+
+def test_the_scripts_log_parser_counts_successes_per_flight_and_seed(tmp_path: Path) -> None:
+    """scripts/weight_interpolation.py reads consensus_variants' per-pair lines (one corner
+    error per seed, F for a failed estimate) into successes per flight and seed."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts/weight_interpolation.py"
+    spec = importlib.util.spec_from_file_location("weight_interpolation", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    log = tmp_path / "alpha.log"
+    log.write_text(
+        "v01_morning9_00000 paper=3.2/12.0/F\n"
+        "v01_morning9_00001 paper=9.9/1.0/2.0\n"
+        "v04_night21_00000 paper=F/F/F\n"
+        "paper       2  1  1  mean  1.3\n"
+    )
+    assert script.successes(log, 10.0) == {"v01_morning9": [2, 1, 1], "v04_night21": [0, 0, 0]}
+    assert script.successes(log, 2.5) == {"v01_morning9": [0, 1, 1], "v04_night21": [0, 0, 0]}
