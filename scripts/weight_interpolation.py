@@ -17,8 +17,8 @@ successes at 10 px per alpha, seed and flight. Never reads either test set.
 
 ``trained``: the trained network, a ``.pt`` or the pretraining stage's training checkpoint
 (``models/pretrain/xfeat_thermal.ckpt`` holds the trained weights; the stage's ``.pt`` is
-already interpolated when ``weight_interpolation`` < 1). The README's "Weight interpolation"
-gives the run (logs in ``runs/weight_interpolation/``).
+already interpolated when ``weight_interpolation`` < 1). The README's "Weight interpolation,
+judged at other hours" gives the run (logs in ``runs/weight_interpolation/``).
 """
 
 from __future__ import annotations
