@@ -24,6 +24,7 @@ judged at other hours" gives the run (logs in ``runs/weight_interpolation/``).
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import re
 import subprocess
@@ -109,7 +110,7 @@ def main() -> None:
     packaged = initial_weights(XFeatBackbone(pretrained=True))
     rows = []
     for alpha in args.alphas:
-        net = trained_network(args.trained)
+        net = copy.deepcopy(trained)
         interpolate_weights(net, packaged, alpha)
         weights, log = root / f"alpha_{alpha:g}.pt", root / f"alpha_{alpha:g}.log"
         save_weights(weights, net)
