@@ -27,6 +27,12 @@
    replaced, for XFeat's 4096 keypoints and fewer: ms (median of the repeats), whether the
    results are identical, and the floor of the products at the measured matmul rate.
 
+7. The dual-softmax descriptor loss (the XFeat variants' training) at 240x320 crops, batch 8
+   (30 x 40 cells): forward + backward now (the two normalisers dense, the positives summed
+   sparsely) against the dense form it replaced (log-softmax both ways, then a masked
+   log-sum-exp over each full similarity matrix), and the largest differences of the loss and
+   its gradients.
+
 The header measures the machine's fp32 matrix-multiply rate; section 1 divides the network's
 multiply-adds (counted from its layers at 512x640) by it: the time no fp32 implementation of the
 network can beat on this CPU.
@@ -457,6 +463,52 @@ def matching(repeats: int, peak_gflops: float) -> None:
         )
 
 
+def dual_softmax(repeats: int) -> None:
+    from xspec.training.losses import descriptor_correspondence, dual_softmax_loss
+
+    def dense(source, target, homography, vs, vt, temperature=0.1, threshold=4.0):
+        """The loss as it was before the sparse positives (3b4a988 and earlier)."""
+        hc, wc = source.shape[-2:]
+        vs, vt = vs.flatten(1), vt.flatten(1)
+        positive = descriptor_correspondence(homography, (hc, wc), threshold)
+        positive = positive & vs[:, :, None] & vt[:, None, :]
+        sim = source.flatten(2).transpose(1, 2) @ target.flatten(2) / temperature
+        floor = torch.finfo(sim.dtype).min
+        rows = sim.masked_fill(~vt[:, None, :], floor).log_softmax(dim=2)
+        cols = sim.masked_fill(~vs[:, :, None], floor).log_softmax(dim=1)
+        total = 0.0
+        for log_p, dim in ((rows, 2), (cols, 1)):
+            matched = log_p.masked_fill(~positive, floor).logsumexp(dim=dim)
+            has = positive.any(dim=dim)
+            total = total - (matched * has).sum() / has.sum().clamp(min=1)
+        return total
+
+    print(f"\n7. dual-softmax loss, batch 8, 30 x 40 cells, forward + backward, {repeats} runs")
+    row("", "now ms", "dense ms", "max |difference|: loss, gradient (of max |gradient|)")
+    g = torch.Generator().manual_seed(0)
+    b, d, hc, wc = 8, 64, 30, 40
+    feats = [torch.randn(b, d, hc, wc, generator=g) for _ in range(2)]
+    source, target = (torch.nn.functional.normalize(f, dim=1).requires_grad_() for f in feats)
+    homography = torch.eye(3).repeat(b, 1, 1)
+    homography[:, 0, 0], homography[:, 0, 2], homography[:, 1, 2] = 1.05, 4.0, -2.0
+    valid = torch.ones(b, hc, wc, dtype=torch.bool)
+    valid[:, :3] = False  # a warped crop's border
+
+    def step(loss_fn):
+        loss = loss_fn(source, target, homography, valid, valid)
+        return loss.detach(), torch.autograd.grad(loss, (source, target))
+
+    (now, g_now), (old, g_old) = step(dual_softmax_loss), step(dense)
+    diff = max(float((a - o).abs().max()) for a, o in zip(g_now, g_old, strict=True))
+    scale = max(float(o.abs().max()) for o in g_old)
+    row(
+        "loss + gradients",
+        f"{median_ms(lambda: step(dual_softmax_loss), repeats):.0f}",
+        f"{median_ms(lambda: step(dense), repeats):.0f}",
+        f"{float((now - old).abs()):.1e}, {diff:.1e} (of {scale:.1e})",
+    )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--params", default="params.yaml")
@@ -465,7 +517,7 @@ def main() -> None:
     parser.add_argument("--checkpoint", default="models/finetune/transfer.pt")
     parser.add_argument("--threads", type=int, default=None, help="torch threads (default: all)")
     parser.add_argument("--eval-pairs", type=int, default=4, help="test pairs of section 5")
-    sections = ["1", "2", "3", "4", "5", "6"]
+    sections = ["1", "2", "3", "4", "5", "6", "7"]
     parser.add_argument("--only", nargs="*", default=sections, help="sections")
     args = parser.parse_args()
     if args.threads:
@@ -495,6 +547,8 @@ def main() -> None:
         evaluation_pair(args.params, args.checkpoint, args.eval_pairs, args.repeats)
     if "6" in args.only:
         matching(args.repeats, peak)
+    if "7" in args.only:
+        dual_softmax(args.repeats)
 
 
 if __name__ == "__main__":

@@ -16,6 +16,7 @@ from xspec.params import AugmentParams, Params, TrainParams, load_params
 from xspec.registration.pipelines import DifferentiablePipeline, WeightedPipeline
 from xspec.training.losses import (
     corner_loss,
+    descriptor_correspondence,
     descriptor_loss,
     detector_loss,
     dual_softmax_loss,
@@ -183,6 +184,53 @@ def test_dual_softmax_ignores_invalid_cells_and_no_correspondence() -> None:
     far = _shift(1000.0, 0.0, b)  # nothing corresponds
     ones = torch.ones_like(valid)
     assert float(dual_softmax_loss(desc, desc, far, ones, ones)) == 0.0
+
+
+@pytest.mark.parametrize("threshold", [4.0, 9.0])
+def test_dual_softmax_equals_its_definition(threshold: float) -> None:
+    """The sparse sums over the positives give the docstring's -log sum_{j: s_ij} softmax_j
+    (computed densely here), and its gradients, with invalid cells on both sides and (at 9 px)
+    several positives per cell."""
+    g = torch.Generator().manual_seed(3)
+    b, d, hc, wc = 3, 16, 7, 9
+    source = torch.nn.functional.normalize(torch.randn(b, d, hc, wc, generator=g), dim=1)
+    target = torch.nn.functional.normalize(torch.randn(b, d, hc, wc, generator=g), dim=1)
+    source.requires_grad_(True)
+    target.requires_grad_(True)
+    h = _shift(5.0, -3.0, b)
+    h[1, 0, 0] = 1.1
+    vs = torch.rand(b, hc, wc, generator=g) > 0.2
+    vt = torch.rand(b, hc, wc, generator=g) > 0.2
+    vt[2] = False  # a pair without a valid target cell: nothing of it counts
+    got = dual_softmax_loss(source, target, h, vs, vt, temperature=0.2, threshold=threshold)
+    got_grads = torch.autograd.grad(got, (source, target))
+
+    positive = descriptor_correspondence(h, (hc, wc), threshold)
+    positive &= vs.flatten(1)[:, :, None] & vt.flatten(1)[:, None, :]
+    assert int(positive.sum(dim=2).max()) >= (2 if threshold > 8 else 1)
+    sim = source.flatten(2).transpose(1, 2) @ target.flatten(2) / 0.2
+    want = torch.zeros(())
+    for dim, valid in ((2, vt.flatten(1)[:, None, :]), (1, vs.flatten(1)[:, :, None])):
+        p = torch.where(valid, sim, -torch.inf).softmax(dim=dim).nan_to_num(0.0)
+        has = positive.any(dim=dim)
+        matched = (p * positive).sum(dim=dim)[has]
+        want = want - matched.log().sum() / has.sum()
+    want_grads = torch.autograd.grad(want, (source, target))
+    torch.testing.assert_close(got, want)
+    for a, w in zip(got_grads, want_grads, strict=True):
+        torch.testing.assert_close(a, w)
+
+
+def test_dual_softmax_is_finite_at_a_low_temperature() -> None:
+    """Similarities of +-1000: the per-cell shifts keep the sparse sums and their gradients
+    finite (a plain exp overflows)."""
+    g = torch.Generator().manual_seed(4)
+    desc = torch.nn.functional.normalize(torch.randn(2, 8, 5, 6, generator=g), dim=1)
+    desc.requires_grad_(True)
+    valid = torch.ones(2, 5, 6, dtype=torch.bool)
+    loss = dual_softmax_loss(desc, desc.roll(1, -1), _shift(8.0, 0.0, 2), valid, valid, 0.001)
+    (grad,) = torch.autograd.grad(loss, desc)
+    assert torch.isfinite(loss) and torch.isfinite(grad).all()
 
 
 # --- params: architecture and variant overrides ----------------------------------------------

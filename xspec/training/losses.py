@@ -139,14 +139,32 @@ def dual_softmax_loss(
     positive = positive & vs[:, :, None] & vt[:, None, :]
     sim = source.float().flatten(2).transpose(1, 2) @ target.float().flatten(2) / temperature
     floor = torch.finfo(sim.dtype).min
-    rows = sim.masked_fill(~vt[:, None, :], floor).log_softmax(dim=2)
-    cols = sim.masked_fill(~vs[:, :, None], floor).log_softmax(dim=1)
+    # log sum_{j: s_ij} softmax_j(S_i.)_j = LSE_{j: s_ij} S_ij - LSE_{valid j} S_ij: the dense
+    # (B, N, N) passes are the two normalisers alone; the positives (a cell has at most two
+    # within 4 px) are summed sparsely: 0.62 s against 1.40 s per batch of 8 crops, forward and
+    # backward (benchmarks/speed.py, section 7).
+    b, i, j = positive.nonzero(as_tuple=True)
+    picked = sim[b, i, j]
     losses = []
-    for log_p, dim in ((rows, 2), (cols, 1)):
-        matched = log_p.masked_fill(~positive, floor).logsumexp(dim=dim)  # (B, N)
-        has = positive.any(dim=dim)
-        losses.append(-(matched * has).sum() / has.sum().clamp(min=1))
+    for dim, rows, valid in ((2, i, vt[:, None, :]), (1, j, vs[:, :, None])):
+        norm = sim.masked_fill(~valid, floor).logsumexp(dim=dim)  # (B, N)
+        key = b * norm.shape[1] + rows
+        matched, has = _sparse_logsumexp(picked, key, norm.numel())
+        matched = matched.view_as(norm) - norm
+        losses.append(-torch.where(has.view_as(norm), matched, 0.0).sum() / has.sum().clamp(min=1))
     return losses[0] + losses[1]
+
+
+def _sparse_logsumexp(values: Tensor, key: Tensor, size: int) -> tuple[Tensor, Tensor]:
+    """log sum exp of the ``values`` (K,) that share a ``key`` (K,) in [0, size): (size,) each,
+    and whether any value has that key ((size,) bool; 0 where none)."""
+    has = torch.zeros(size, dtype=torch.bool, device=values.device).index_fill_(0, key, True)
+    shift = torch.full((size,), float("-inf"), dtype=values.dtype, device=values.device)
+    # The per-key maximum keeps exp in range; any constant shift gives the same gradient.
+    shift = shift.scatter_reduce(0, key, values.detach(), "amax").where(has, 0.0)
+    total = torch.zeros(size, dtype=values.dtype, device=values.device)
+    total = total.index_add(0, key, (values - shift[key]).exp())
+    return torch.where(has, total.clamp(min=torch.finfo(values.dtype).tiny).log() + shift, 0.0), has
 
 
 # Task-based losses (fine-tuning). Homographies map source to target pixels; they are compared
