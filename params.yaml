@@ -102,8 +102,8 @@ pretrain:
     # The same network untrained is the stage xfeat_packaged (the reference). The saved network
     # is 0.25 packaged + 0.75 trained weights (WiSE-FT): on 96 validation pairs rendered at hours
     # no training or test flight has, alpha 0, 0.25, 0.5, 0.75, 1 register 31.7, 32.7, 34.7,
-    # 38.7, 33.7 at 10 px (mean of 3 RANSAC seeds; README, "Weight interpolation, judged at
-    # other hours"; scripts/weight_interpolation.py).
+    # 38.7, 33.7 at 10 px (mean of 3 RANSAC seeds, the training of the run at 8fe5bae; README,
+    # "Weight interpolation, judged at other hours"; scripts/weight_interpolation.py).
     xfeat_thermal:
       architecture: xfeat
       weighted_detector: true
