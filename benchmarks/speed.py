@@ -27,11 +27,12 @@
    replaced, for XFeat's 4096 keypoints and fewer: ms (median of the repeats), whether the
    results are identical, and the floor of the products at the measured matmul rate.
 
-7. The dual-softmax descriptor loss (the XFeat variants' training) at 240x320 crops, batch 8
-   (30 x 40 cells): forward + backward now (the two normalisers dense, the positives summed
-   sparsely) against the dense form it replaced (log-softmax both ways, then a masked
-   log-sum-exp over each full similarity matrix), and the largest differences of the loss and
-   its gradients.
+7. Both descriptor losses at 240x320 crops, batch 8 (30 x 40 cells), forward + backward: now
+   (the positives found on the cell grid, the dual softmax's two normalisers in one
+   hand-written autograd function, the hinge loss's positives summed sparsely) against the forms
+   they replaced, which found the positives in a dense ``torch.cdist`` (the dual softmax's also
+   its fully dense form: log-softmax both ways, then a masked log-sum-exp over each similarity
+   matrix), and the largest differences of the loss and its gradients.
 
 The header measures the machine's fp32 matrix-multiply rate; section 1 divides the network's
 multiply-adds (counted from its layers at 512x640) by it: the time no fp32 implementation of the
@@ -400,8 +401,11 @@ def evaluation_pair(params_path: str, checkpoint: str, pairs: int, repeats: int)
     row("  + fast path (folded, channels-last)", f"{fast_only:.1f}", f"{ref / fast_only:.2f}x")
     row("  + separable window-max NMS (now)", f"{now:.1f}", f"{ref / now:.2f}x")
     w_ref, w_now = weighted_ms(one_block), weighted_ms(contextlib.nullcontext())
+    w_512 = weighted_ms(mock.patch.object(match, "_ROWS_PER_BLOCK", 512))
     row("weighted pipeline: soft matching in one block", f"{w_ref:.1f}", "1.00x")
-    row("  blocks of 512 source rows (now)", f"{w_now:.1f}", f"{w_ref / w_now:.2f}x")
+    row("  blocks of 512 source rows (before)", f"{w_512:.1f}", f"{w_ref / w_512:.2f}x")
+    rows_now = match._ROWS_PER_BLOCK
+    row(f"  blocks of {rows_now} source rows (now)", f"{w_now:.1f}", f"{w_ref / w_now:.2f}x")
 
     n_pairs = len(
         split.test.keys[: params.evaluate.max_pairs]
@@ -463,14 +467,42 @@ def matching(repeats: int, peak_gflops: float) -> None:
         )
 
 
-def dual_softmax(repeats: int) -> None:
-    from xspec.training.losses import descriptor_correspondence, dual_softmax_loss
+def _cdist_correspondence(homography, shape, threshold):
+    """Positives as found before the grid search (ba84681 and earlier): a dense cdist."""
+    from xspec.geometry import apply_homography, from_homogeneous
+    from xspec.model.network import cell_centers
 
-    def dense(source, target, homography, vs, vt, temperature=0.1, threshold=4.0):
-        """The loss as it was before the sparse positives (3b4a988 and earlier)."""
+    centres = cell_centers(*shape).to(homography).expand(len(homography), -1, -1)
+    mapped = apply_homography(homography, centres)
+    in_front = mapped[..., 2:] > 1e-8
+    return (torch.cdist(from_homogeneous(mapped, 1e-8), centres) <= threshold) & in_front
+
+
+def descriptor_losses(repeats: int) -> None:
+    from xspec.training.losses import _sparse_logsumexp, descriptor_loss, dual_softmax_loss
+
+    def sparse_autograd(source, target, homography, vs, vt, temperature=0.1, threshold=4.0):
+        """The dual softmax of ba84681: cdist positives, autograd's masked normalisers."""
         hc, wc = source.shape[-2:]
         vs, vt = vs.flatten(1), vt.flatten(1)
-        positive = descriptor_correspondence(homography, (hc, wc), threshold)
+        positive = _cdist_correspondence(homography, (hc, wc), threshold)
+        positive = positive & vs[:, :, None] & vt[:, None, :]
+        sim = source.flatten(2).transpose(1, 2) @ target.flatten(2) / temperature
+        floor = torch.finfo(sim.dtype).min
+        b, i, j = positive.nonzero(as_tuple=True)
+        picked, total = sim[b, i, j], 0.0
+        for dim, rows, valid in ((2, i, vt[:, None, :]), (1, j, vs[:, :, None])):
+            norm = sim.masked_fill(~valid, floor).logsumexp(dim=dim)
+            matched, has = _sparse_logsumexp(picked, b * norm.shape[1] + rows, norm.numel())
+            matched = matched.view_as(norm) - norm
+            total = total - torch.where(has.view_as(norm), matched, 0.0).sum() / has.sum()
+        return total
+
+    def dense(source, target, homography, vs, vt, temperature=0.1, threshold=4.0):
+        """The dual softmax before the sparse positives (3b4a988 and earlier)."""
+        hc, wc = source.shape[-2:]
+        vs, vt = vs.flatten(1), vt.flatten(1)
+        positive = _cdist_correspondence(homography, (hc, wc), threshold)
         positive = positive & vs[:, :, None] & vt[:, None, :]
         sim = source.flatten(2).transpose(1, 2) @ target.flatten(2) / temperature
         floor = torch.finfo(sim.dtype).min
@@ -483,8 +515,16 @@ def dual_softmax(repeats: int) -> None:
             total = total - (matched * has).sum() / has.sum().clamp(min=1)
         return total
 
-    print(f"\n7. dual-softmax loss, batch 8, 30 x 40 cells, forward + backward, {repeats} runs")
-    row("", "now ms", "dense ms", "max |difference|: loss, gradient (of max |gradient|)")
+    def hinge_dense(source, target, homography, vs, vt):
+        """The hinge loss of ba84681 and earlier: every pair's term, a dense mask."""
+        s = _cdist_correspondence(homography, source.shape[-2:], 4.0).float()
+        dot = source.flatten(2).transpose(1, 2) @ target.flatten(2)
+        loss = 250.0 * s * torch.relu(1.0 - dot) + (1 - s) * torch.relu(dot - 0.2)
+        mask = (vs.flatten(1)[:, :, None] & vt.flatten(1)[:, None, :]).float()
+        return (loss * mask).sum() / mask.sum()
+
+    print(f"\n7. descriptor losses, batch 8, 30 x 40 cells, forward + backward, {repeats} runs")
+    row("", "now ms", "before ms", "max |difference|: loss, gradient (of max |gradient|)")
     g = torch.Generator().manual_seed(0)
     b, d, hc, wc = 8, 64, 30, 40
     feats = [torch.randn(b, d, hc, wc, generator=g) for _ in range(2)]
@@ -498,15 +538,21 @@ def dual_softmax(repeats: int) -> None:
         loss = loss_fn(source, target, homography, valid, valid)
         return loss.detach(), torch.autograd.grad(loss, (source, target))
 
-    (now, g_now), (old, g_old) = step(dual_softmax_loss), step(dense)
-    diff = max(float((a - o).abs().max()) for a, o in zip(g_now, g_old, strict=True))
-    scale = max(float(o.abs().max()) for o in g_old)
-    row(
-        "loss + gradients",
-        f"{median_ms(lambda: step(dual_softmax_loss), repeats):.0f}",
-        f"{median_ms(lambda: step(dense), repeats):.0f}",
-        f"{float((now - old).abs()):.1e}, {diff:.1e} (of {scale:.1e})",
+    cases = (
+        ("dual softmax vs ba84681", dual_softmax_loss, sparse_autograd),
+        ("dual softmax vs dense", dual_softmax_loss, dense),
+        ("hinge vs ba84681", descriptor_loss, hinge_dense),
     )
+    for name, now_fn, old_fn in cases:
+        (now, g_now), (old, g_old) = step(now_fn), step(old_fn)
+        diff = max(float((a - o).abs().max()) for a, o in zip(g_now, g_old, strict=True))
+        scale = max(float(o.abs().max()) for o in g_old)
+        row(
+            name,
+            f"{median_ms(lambda f=now_fn: step(f), repeats):.0f}",
+            f"{median_ms(lambda f=old_fn: step(f), repeats):.0f}",
+            f"{float((now - old).abs()):.1e}, {diff:.1e} (of {scale:.1e})",
+        )
 
 
 def main() -> None:
@@ -548,7 +594,7 @@ def main() -> None:
     if "6" in args.only:
         matching(args.repeats, peak)
     if "7" in args.only:
-        dual_softmax(args.repeats)
+        descriptor_losses(args.repeats)
 
 
 if __name__ == "__main__":

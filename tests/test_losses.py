@@ -6,11 +6,15 @@ import pytest
 import torch
 import torch.nn.functional as F
 
+from xspec.geometry import apply_homography, from_homogeneous
+from xspec.model.network import cell_centers
 from xspec.training.losses import (
     DUSTBIN,
     descriptor_correspondence,
     descriptor_loss,
+    descriptor_positives,
     detector_loss,
+    dual_softmax_loss,
     keypoint_class_weights,
     valid_cells,
 )
@@ -110,3 +114,79 @@ class TestDescriptorLoss:
         bad[:, :, 0, 0] = -bad[:, :, 0, 0]  # would be a costly positive if it counted
         loss = descriptor_loss(desc, bad, self.EYE, valid, target_valid)
         assert loss.item() == pytest.approx(0, abs=1e-4)
+
+
+def _within(h: torch.Tensor, shape: tuple[int, int], threshold: float) -> torch.Tensor:
+    """(B, N, N): warped source centre i within ``threshold`` of target centre j, in front."""
+    centres = cell_centers(*shape).to(h)
+    mapped = apply_homography(h, centres.expand(len(h), -1, -1))
+    dist = (from_homogeneous(mapped, 1e-8)[:, :, None] - centres).norm(dim=-1)
+    return (dist <= threshold) & (mapped[..., 2:] > 1e-8)
+
+
+def _random_homographies(b: int, seed: int) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    scale = torch.tensor([[0.1, 0.1, 20.0], [0.1, 0.1, 20.0], [1e-3, 1e-3, 0.0]])
+    return torch.eye(3) + torch.randn(b, 3, 3, generator=g) * scale
+
+
+@pytest.mark.parametrize("threshold", [2.0, 4.0, 9.0])
+def test_positives_are_the_pairs_within_the_threshold(threshold: float) -> None:
+    """The grid search finds every pair whose distance, computed directly, is within the
+    threshold, and no other, in ``nonzero``'s order; points behind the camera match nothing."""
+    hc, wc = 9, 11
+    h = _random_homographies(6, seed=int(threshold))
+    h[5, 2] = torch.tensor([0.0, 0.0, -1.0])  # every point behind the camera
+    want = _within(h, (hc, wc), threshold)
+    assert int(want.sum()) > 50 and not want[5].any()
+    got = descriptor_positives(h, (hc, wc), threshold)
+    assert all(torch.equal(a, w) for a, w in zip(got, want.nonzero(as_tuple=True), strict=True))
+    assert torch.equal(descriptor_correspondence(h, (hc, wc), threshold), want)
+
+
+def _hinge_by_definition(source, target, h, vs, vt, margin_n):
+    """The docstring's mean of L_ij over the valid pairs, every pair computed."""
+    s = _within(h, source.shape[-2:], 4.0).to(source.dtype)
+    dot = source.flatten(2).transpose(1, 2) @ target.flatten(2)
+    loss = 250.0 * s * F.relu(1.0 - dot) + (1 - s) * F.relu(dot - margin_n)
+    mask = vs.flatten(1)[:, :, None] & vt.flatten(1)[:, None, :]
+    return loss[mask].mean()
+
+
+@pytest.mark.parametrize("margin_n", [0.2, -0.1])
+def test_hinge_loss_equals_its_definition(margin_n: float) -> None:
+    """Dense negatives and sparse positives give the loss over every valid pair, and its
+    gradients; with m_n < 0 the invalid cells' pairs still cost nothing."""
+    g = torch.Generator().manual_seed(5)
+    shape = (2, 16, 6, 7)
+    source = F.normalize(torch.randn(shape, generator=g, dtype=torch.float64), dim=1)
+    target = F.normalize(torch.randn(shape, generator=g, dtype=torch.float64), dim=1)
+    source.requires_grad_(True)
+    target.requires_grad_(True)
+    h = _random_homographies(2, seed=6)
+    vs, vt = torch.rand(2, 6, 7, generator=g) > 0.2, torch.rand(2, 6, 7, generator=g) > 0.2
+    got = descriptor_loss(source, target, h, vs, vt, margin_n=margin_n)
+    want = _hinge_by_definition(source, target, h, vs, vt, margin_n)
+    torch.testing.assert_close(got, want)
+    got_grads = torch.autograd.grad(got, (source, target))
+    want_grads = torch.autograd.grad(want, (source, target))
+    for a, w in zip(got_grads, want_grads, strict=True):
+        torch.testing.assert_close(a, w)
+
+
+@pytest.mark.parametrize("loss", ["hinge", "dual_softmax"])
+def test_descriptor_losses_pass_gradcheck(loss: str) -> None:
+    """Finite differences in float64 agree with both losses' backward passes (the dual
+    softmax's normalisers have a hand-written one), invalid cells on both sides."""
+    g = torch.Generator().manual_seed(7)
+    source = torch.randn(2, 8, 3, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    target = torch.randn(2, 8, 3, 4, generator=g, dtype=torch.float64, requires_grad=True)
+    h = torch.eye(3, dtype=torch.float64).repeat(2, 1, 1)
+    h[:, 0, 2] = 3.0
+    vs, vt = torch.ones(2, 3, 4, dtype=torch.bool), torch.ones(2, 3, 4, dtype=torch.bool)
+    vs[0, 0, 0], vt[1, 2, 3] = False, False
+    if loss == "hinge":
+        fn = lambda a, b: descriptor_loss(a, b, h, vs, vt, margin_n=-0.1)  # noqa: E731
+    else:
+        fn = lambda a, b: dual_softmax_loss(a, b, h, vs, vt, temperature=0.5)  # noqa: E731
+    assert torch.autograd.gradcheck(fn, (source, target))

@@ -14,7 +14,7 @@ from xspec.model.network import sample_descriptors, sample_map
 from xspec.registration.extract import Keypoints
 
 _EPS = 1e-8
-_ROWS_PER_BLOCK = 512
+_ROWS_PER_BLOCK = 128
 
 
 def _standardise(x: Tensor, eps: float = _EPS) -> Tensor:
@@ -96,9 +96,11 @@ def soft_match(
     if torch.is_grad_enabled() and any(t.requires_grad for t in (scaled, keys, values)):
         points = _pseudo_targets(scaled, keys, values)
     else:
-        # Without autograd, blocks of source rows: a few MB of similarities at a time instead of
-        # two fresh N x M arrays (105 MB each at 512 x 640, N = M = 5120). The same numbers, less
-        # memory traffic (benchmarks/speed.py times both paths).
+        # Without autograd, blocks of source rows: 2.5 MB of similarities at a time (128 rows
+        # at M = 4800) instead of two fresh N x M arrays (105 MB each at 512 x 640, N = M =
+        # 5120). The same numbers, bit for bit, less memory traffic: a block and its softmax
+        # stay in cache (5120 x 4800 on a Zen 2 EPYC, 16 MB L3: 97 ms at 128 rows, 146 ms at
+        # 512; benchmarks/speed.py section 5 times it against one block).
         blocks = scaled.split(_ROWS_PER_BLOCK, dim=1)
         points = torch.cat([_pseudo_targets(block, keys, values) for block in blocks], dim=1)
     scores = sample_map(heatmap_t[:, None], points, image_size)[..., 0]

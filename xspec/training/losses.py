@@ -18,7 +18,7 @@ from xspec.geometry import (
     safe_inverse,
     transform_points,
 )
-from xspec.model.network import DUSTBIN, cell_centers
+from xspec.model.network import CELL, DUSTBIN, cell_centers
 
 
 def keypoint_class_weights(keypoint: float = 64 / 65, dustbin: float = 1 / 65) -> Tensor:
@@ -59,7 +59,7 @@ def detector_loss(
 def descriptor_correspondence(
     homography: Tensor, shape: tuple[int, int], threshold: float = 4.0
 ) -> Tensor:
-    """Which source and target cells see the same place.
+    """Which source and target cells see the same place, as a dense mask.
 
     Source cell centres are warped by H (source -> target pixels) and compared with the target
     cell centres (pixel-centre convention, see ``xspec.model.network``).
@@ -68,14 +68,53 @@ def descriptor_correspondence(
         homography: (B, 3, 3) source -> target pixels.
         shape: (Hc, Wc) cells.
     Returns:
-        (B, Hc*Wc, Hc*Wc) bool, s_ij = ||H p_i - p_j|| <= threshold (row-major cells).
+        (B, Hc*Wc, Hc*Wc) bool, s_ij = ||H p_i - p_j|| <= threshold (row-major cells): the
+        pairs of :func:`descriptor_positives`.
     """
-    centres = cell_centers(*shape).to(homography).expand(len(homography), -1, -1)  # (B, N, 2)
-    mapped = apply_homography(homography, centres)  # (B, N, 3)
+    b, i, j = descriptor_positives(homography, shape, threshold)
+    n = shape[0] * shape[1]
+    mask = torch.zeros(len(homography), n, n, dtype=torch.bool, device=homography.device)
+    mask[b, i, j] = True
+    return mask
+
+
+def descriptor_positives(
+    homography: Tensor, shape: tuple[int, int], threshold: float = 4.0
+) -> tuple[Tensor, Tensor, Tensor]:
+    """The corresponding cells (s_ij of :func:`descriptor_correspondence`) as index triplets.
+
+    The target cells are a regular grid, so only the k x k cells around each warped source
+    centre (k = 1 + floor(2 threshold / 8); 2 x 2 at 4 px) can lie within ``threshold``: O(N k^2)
+    candidates instead of all N^2 pairs, and each one's distance computed directly (a dense
+    ``torch.cdist`` rounds |a|^2 + |b|^2 - 2 a.b, about 1e-3 px at 4 px).
+
+    Args:
+        homography: (B, 3, 3) source -> target pixels.
+        shape: (Hc, Wc) cells.
+    Returns:
+        (b, i, j): (P,) int64 each, batch, source cell and target cell (row-major) of every
+        pair within ``threshold``, in lexicographic order (that of ``mask.nonzero()``).
+    """
+    hc, wc = shape
+    centres = cell_centers(hc, wc).to(homography)  # (N, 2)
+    mapped = apply_homography(homography, centres.expand(len(homography), -1, -1))  # (B, N, 3)
     # Points behind the camera (w <= 0) correspond to nothing, wherever the division puts them.
-    in_front = mapped[..., 2:] > 1e-8
-    dist = torch.cdist(from_homogeneous(mapped, 1e-8), centres)
-    return (dist <= threshold) & in_front
+    in_front = mapped[..., 2] > 1e-8
+    bound = 8.0 * (max(hc, wc) + 2) + threshold  # beyond it no cell is in reach; keeps ints small
+    warped = from_homogeneous(mapped, 1e-8).nan_to_num(bound, bound, -bound).clamp(-bound, bound)
+    k = 1 + int(2 * threshold // CELL)
+    offsets = torch.arange(k, device=homography.device)
+    # The first cell whose centre (8 c + 3.5) can be within reach, then k along each axis.
+    first = torch.ceil((warped - (CELL - 1) / 2 - threshold) / CELL).long()  # (B, N, 2)
+    cols = first[..., 0, None, None] + offsets[None, :]  # (B, N, 1, k)
+    rows = first[..., 1, None, None] + offsets[:, None]  # (B, N, k, 1)
+    dx = warped[..., 0, None, None] - (cols * CELL + (CELL - 1) / 2).to(warped)
+    dy = warped[..., 1, None, None] - (rows * CELL + (CELL - 1) / 2).to(warped)
+    near = (dx.square() + dy.square()).sqrt() <= threshold  # (B, N, k, k)
+    inside = (cols >= 0) & (cols < wc) & (rows >= 0) & (rows < hc)
+    b, i, r, c = torch.nonzero(near & inside & in_front[..., None, None], as_tuple=True)
+    j = rows[b, i, r, 0] * wc + cols[b, i, 0, c]
+    return b, i, j
 
 
 def descriptor_loss(
@@ -102,12 +141,23 @@ def descriptor_loss(
         () the mean loss; 0 if no pair is valid.
     """
     hc, wc = source.shape[-2:]
-    s = descriptor_correspondence(homography, (hc, wc), threshold).float()
-    dot = source.float().flatten(2).transpose(1, 2) @ target.float().flatten(2)  # (B, N, N)
-    loss = lambda_p * s * F.relu(margin_p - dot) + (1 - s) * F.relu(dot - margin_n)
-    mask = source_valid.flatten(1)[:, :, None] & target_valid.flatten(1)[:, None, :]
-    mask = mask.to(loss.dtype)
-    return (loss * mask).sum() / mask.sum().clamp(min=1.0)
+    vs, vt = source_valid.flatten(1), target_valid.flatten(1)  # (B, N)
+    dtype = torch.promote_types(source.dtype, torch.float32)
+    ds = source.to(dtype).flatten(2).transpose(1, 2) * vs[..., None]  # (B, N, D), 0 if invalid
+    dt = target.to(dtype).flatten(2) * vt[:, None, :]  # (B, D, N)
+    # Every valid pair as a negative, densely; the positives (at most two per cell at 4 px)
+    # swap their negative term for the positive one, sparsely. An invalid cell's descriptor is
+    # 0 here: its pairs cost max(0, -m_n) each, taken off again, and pass no gradient.
+    negatives = (ds @ dt - margin_n).clamp_min_(0.0).sum()
+    pairs = (vs.sum(dim=1) * vt.sum(dim=1)).sum()
+    invalid_pairs = vs.shape[0] * vs.shape[1] * vt.shape[1] - pairs
+    negatives = negatives - invalid_pairs * max(0.0, -margin_n)
+    b, i, j = descriptor_positives(homography, (hc, wc), threshold)
+    keep = vs[b, i] & vt[b, j]
+    b, i, j = b[keep], i[keep], j[keep]
+    dot = (ds[b, i] * dt[b, :, j]).sum(dim=-1)
+    swap = lambda_p * F.relu(margin_p - dot) - F.relu(dot - margin_n)
+    return (negatives + swap.sum()) / pairs.clamp(min=1)
 
 
 def dual_softmax_loss(
@@ -135,24 +185,51 @@ def dual_softmax_loss(
     """
     hc, wc = source.shape[-2:]
     vs, vt = source_valid.flatten(1), target_valid.flatten(1)  # (B, N)
-    positive = descriptor_correspondence(homography, (hc, wc), threshold)
-    positive = positive & vs[:, :, None] & vt[:, None, :]
-    sim = source.float().flatten(2).transpose(1, 2) @ target.float().flatten(2) / temperature
-    floor = torch.finfo(sim.dtype).min
+    dtype = torch.promote_types(source.dtype, torch.float32)
+    scaled = source.to(dtype).flatten(2).transpose(1, 2) / temperature  # (B, N, D)
+    sim = scaled @ target.to(dtype).flatten(2)  # (B, N, N)
     # log sum_{j: s_ij} softmax_j(S_i.)_j = LSE_{j: s_ij} S_ij - LSE_{valid j} S_ij: the dense
-    # (B, N, N) passes are the two normalisers alone; the positives (a cell has at most two
-    # within 4 px) are summed sparsely: 0.62 s against 1.40 s per batch of 8 crops, forward and
-    # backward (benchmarks/speed.py, section 7).
-    b, i, j = positive.nonzero(as_tuple=True)
+    # (B, N, N) passes are the two normalisers alone (:class:`_ValidLogSumExp`); the positives
+    # (a cell has at most two within 4 px) are summed sparsely (benchmarks/speed.py, section 7).
+    b, i, j = descriptor_positives(homography, (hc, wc), threshold)
+    keep = vs[b, i] & vt[b, j]
+    b, i, j = b[keep], i[keep], j[keep]
     picked = sim[b, i, j]
+    norms = _ValidLogSumExp.apply(sim, vs, vt)
     losses = []
-    for dim, rows, valid in ((2, i, vt[:, None, :]), (1, j, vs[:, :, None])):
-        norm = sim.masked_fill(~valid, floor).logsumexp(dim=dim)  # (B, N)
+    for norm, rows in zip(norms, (i, j), strict=True):
         key = b * norm.shape[1] + rows
         matched, has = _sparse_logsumexp(picked, key, norm.numel())
         matched = matched.view_as(norm) - norm
         losses.append(-torch.where(has.view_as(norm), matched, 0.0).sum() / has.sum().clamp(min=1))
     return losses[0] + losses[1]
+
+
+class _ValidLogSumExp(torch.autograd.Function):
+    """Both log-sum-exps of (B, N, M) ``sim`` over its valid entries: each row's over the valid
+    columns, each column's over the valid rows ((B, N) and (B, M)).
+
+    Autograd's ``masked_fill(...).logsumexp(...)`` twice keeps two masked copies and two
+    exponentials and in backward masks and exponentiates again; this keeps one copy masked
+    both ways (a row's entries in invalid rows never meet its normaliser, and the other way) and
+    forms the gradient, softmax_row g_row + softmax_col g_col, in one buffer. Rows or columns
+    that are invalid get a normaliser too (of the floor value); their gradient must be 0.
+    """
+
+    @staticmethod
+    def forward(ctx, sim: Tensor, row_valid: Tensor, col_valid: Tensor) -> tuple[Tensor, Tensor]:
+        valid = row_valid[:, :, None] & col_valid[:, None, :]
+        masked = sim.masked_fill(~valid, torch.finfo(sim.dtype).min)
+        rows, cols = masked.logsumexp(dim=2), masked.logsumexp(dim=1)
+        ctx.save_for_backward(masked, rows, cols)
+        return rows, cols
+
+    @staticmethod
+    def backward(ctx, grad_rows: Tensor, grad_cols: Tensor) -> tuple[Tensor, None, None]:
+        masked, rows, cols = ctx.saved_tensors
+        grad = (masked - rows[:, :, None]).exp_().mul_(grad_rows[:, :, None])
+        grad += (masked - cols[:, None, :]).exp_().mul_(grad_cols[:, None, :])
+        return grad, None, None
 
 
 def _sparse_logsumexp(values: Tensor, key: Tensor, size: int) -> tuple[Tensor, Tensor]:
