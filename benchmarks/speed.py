@@ -481,14 +481,19 @@ def _cdist_correspondence(homography, shape, threshold):
 def descriptor_losses(repeats: int) -> None:
     from xspec.training.losses import _sparse_logsumexp, descriptor_loss, dual_softmax_loss
 
-    def sparse_autograd(source, target, homography, vs, vt, temperature=0.1, threshold=4.0):
-        """The dual softmax of ba84681: cdist positives, autograd's masked normalisers."""
-        hc, wc = source.shape[-2:]
+    def before_common(source, target, homography, vs, vt, temperature, threshold):
+        """What both former dual softmaxes began with: cdist positives of valid cells, S / tau."""
         vs, vt = vs.flatten(1), vt.flatten(1)
-        positive = _cdist_correspondence(homography, (hc, wc), threshold)
+        positive = _cdist_correspondence(homography, source.shape[-2:], threshold)
         positive = positive & vs[:, :, None] & vt[:, None, :]
         sim = source.flatten(2).transpose(1, 2) @ target.flatten(2) / temperature
-        floor = torch.finfo(sim.dtype).min
+        return vs, vt, positive, sim, torch.finfo(sim.dtype).min
+
+    def sparse_autograd(source, target, homography, vs, vt, temperature=0.1, threshold=4.0):
+        """The dual softmax of ba84681: cdist positives, autograd's masked normalisers."""
+        vs, vt, positive, sim, floor = before_common(
+            source, target, homography, vs, vt, temperature, threshold
+        )
         b, i, j = positive.nonzero(as_tuple=True)
         picked, total = sim[b, i, j], 0.0
         for dim, rows, valid in ((2, i, vt[:, None, :]), (1, j, vs[:, :, None])):
@@ -500,12 +505,9 @@ def descriptor_losses(repeats: int) -> None:
 
     def dense(source, target, homography, vs, vt, temperature=0.1, threshold=4.0):
         """The dual softmax before the sparse positives (3b4a988 and earlier)."""
-        hc, wc = source.shape[-2:]
-        vs, vt = vs.flatten(1), vt.flatten(1)
-        positive = _cdist_correspondence(homography, (hc, wc), threshold)
-        positive = positive & vs[:, :, None] & vt[:, None, :]
-        sim = source.flatten(2).transpose(1, 2) @ target.flatten(2) / temperature
-        floor = torch.finfo(sim.dtype).min
+        vs, vt, positive, sim, floor = before_common(
+            source, target, homography, vs, vt, temperature, threshold
+        )
         rows = sim.masked_fill(~vt[:, None, :], floor).log_softmax(dim=2)
         cols = sim.masked_fill(~vs[:, :, None], floor).log_softmax(dim=1)
         total = 0.0
