@@ -5,7 +5,7 @@
 The study's time depends on the host as much as on the code: on the 2-core VMs here the same
 stages have run 8-18 % apart between runs. Logged before and after a ``dvc repro --force``
 (``runs/study/``), these figures say how fast the host was, so that two runs' times can be
-compared, or scaled to one host. Three medians, each a floor its stages cannot beat:
+compared, or scaled to one host. Three medians of fixed workloads that stand for the stages:
 
 - fp32 matrix multiply, 2048 x 2048 (GFLOP/s; the networks' convolutions run near this rate);
 - softmax over 10 blocks of 128 x 4800 similarities (ms; the soft matching of one rotation of
@@ -25,15 +25,10 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from network_speed import cpu_model, median_seconds  # noqa: E402
+from network_speed import cpu_model, matmul_gflops, median_seconds  # noqa: E402
 
 from xspec.model.xfeat import XFeatBackbone  # noqa: E402
 from xspec.training.losses import dual_softmax_loss  # noqa: E402
-
-
-def matmul_gflops(repeats: int, size: int = 2048) -> float:
-    a, b = torch.randn(size, size), torch.randn(size, size)
-    return 2 * size**3 / median_seconds(lambda: a @ b, repeats) / 1e9
 
 
 def softmax_ms(repeats: int) -> float:
@@ -63,7 +58,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     print(f"{cpu_model()}, {torch.get_num_threads()} torch threads")
-    print(f"matmul fp32 2048:            {matmul_gflops(args.repeats):7.1f} GFLOP/s")
+    print(f"matmul fp32 2048:            {matmul_gflops(repeats=args.repeats):7.1f} GFLOP/s")
     print(f"softmax 10 x 128 x 4800:     {softmax_ms(args.repeats):7.1f} ms")
     print(f"XFeat training step, 8 x 2:  {training_step_ms(args.repeats):7.1f} ms")
 

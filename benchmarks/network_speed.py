@@ -59,6 +59,12 @@ def median_seconds(step: Callable[[], object], repeats: int, warmup: int = 1) ->
     return statistics.median(times)
 
 
+def matmul_gflops(size: int = 2048, repeats: int = 5) -> float:
+    """The measured fp32 matrix-multiply rate of this machine, GFLOP/s (all torch threads)."""
+    a, b = torch.randn(size, size), torch.randn(size, size)
+    return 2 * size**3 / median_seconds(lambda: a @ b, repeats) / 1e9
+
+
 def autocast(bf16: bool) -> contextlib.AbstractContextManager:
     if bf16:
         return torch.autocast("cpu", dtype=torch.bfloat16)

@@ -58,7 +58,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from network_speed import cpu_model, median_seconds, native_bf16  # noqa: E402
+from network_speed import cpu_model, matmul_gflops, median_seconds, native_bf16  # noqa: E402
 
 from xspec.model.fold import fold_batchnorm  # noqa: E402
 from xspec.model.network import MultiPoint, to_channels_last  # noqa: E402
@@ -66,12 +66,6 @@ from xspec.model.network import MultiPoint, to_channels_last  # noqa: E402
 
 def median_ms(step: Callable[[], object], repeats: int, warmup: int = 1) -> float:
     return 1000 * median_seconds(step, repeats, warmup)
-
-
-def matmul_gflops(size: int = 2048, repeats: int = 5) -> float:
-    """The measured fp32 matrix-multiply rate of this machine, GFLOP/s (all torch threads)."""
-    a, b = torch.randn(size, size), torch.randn(size, size)
-    return 2 * size**3 / median_seconds(lambda: a @ b, repeats) / 1e9
 
 
 def conv_gflop(model: torch.nn.Module, height: int, width: int) -> float:
