@@ -2,7 +2,7 @@
 that no training or test flight has.
 
     python scripts/weight_interpolation.py models/pretrain/xfeat_thermal.ckpt \
-        [--root /tmp/weight_interpolation] [--alphas 0 0.25 0.5 0.75 1] [--seeds 3]
+        [--root /tmp/weight_interpolation] [--alphas 0 0.25 0.5 0.75 1] [--seeds 3] [--average]
 
 The held-out validation pairs of the split come from the training flights, at their hours; the
 test sets' flights have other hours, and there our training's lead on those pairs did not hold
@@ -69,13 +69,23 @@ def render(root: Path, params_path: str) -> Path:
     return split
 
 
-def trained_network(path: str) -> nn.Module:
+def trained_network(path: str, average: bool = False) -> nn.Module:
     """The network of a weights file, or of this project's own training checkpoint (which
     :func:`load_model` refuses, as it pickles RNG states: read here with ``weights_only=False``,
-    for a file the pretraining stage wrote)."""
-    if path.endswith(".ckpt"):
-        return model_from_checkpoint(torch.load(path, weights_only=False), name=path)
-    return load_model(path)
+    for a file the pretraining stage wrote). ``average``: the checkpoint's weight average
+    (``train.average_from``) instead of its last weights."""
+    if not path.endswith(".ckpt"):
+        if average:
+            sys.exit(f"{path}: --average needs the training checkpoint (.ckpt)")
+        return load_model(path)
+    ckpt = torch.load(path, weights_only=False)
+    if average:
+        if ckpt.get("average") is None:
+            sys.exit(f"{path}: the run kept no weight average (train.average_from was null)")
+        prefix = "module."
+        averaged = {k[len(prefix) :]: v for k, v in ckpt["average"].items() if k.startswith(prefix)}
+        ckpt = {"config": ckpt["config"], "model": averaged}
+    return model_from_checkpoint(ckpt, name=path)
 
 
 def successes(log: Path, px: float) -> dict[str, list[int]]:
@@ -99,12 +109,15 @@ def main() -> None:
     ap.add_argument("--alphas", type=float, nargs="+", default=[0.0, 0.25, 0.5, 0.75, 1.0])
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--success", type=float, default=10.0, help="px")
+    ap.add_argument(
+        "--average", action="store_true", help="the checkpoint's weight average (average_from)"
+    )
     args = ap.parse_args()
 
     root = Path(args.root)
     root.mkdir(parents=True, exist_ok=True)
     split = render(root, args.params)
-    trained = trained_network(args.trained)
+    trained = trained_network(args.trained, args.average)
     if not isinstance(trained, XFeatBackbone):
         sys.exit(f"{args.trained}: not an XFeat network; theta_0 here is XFeat's packaged weights")
     packaged = initial_weights(XFeatBackbone(pretrained=True))

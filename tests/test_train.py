@@ -385,3 +385,67 @@ def test_zero_epochs_stage_writes_every_output_with_the_initial_weights(
     assert all(torch.equal(resumed[k], v) for k, v in initial.items())
     state = torch.load(run_dir / "model.ckpt", weights_only=False)["state"]
     assert [r["epoch"] for r in state["history"]] == [0]
+
+
+def _fit_model(params: Params, small_study: dict, run_dir: Path, loss_fn) -> torch.nn.Module:
+    split = read_split(small_study["split"])
+    torch.manual_seed(0)
+    model = MultiPoint(params.model.width, params.model.descriptor_dim)
+    fit(
+        model,
+        loss_fn,
+        training_pairs(split.train, params.augment, 0),
+        training_pairs(split.val, params.augment, 1),
+        params.pretrain.train,
+        Run({"test": "average"}, run_dir / "c.ckpt", run_dir / "live"),
+    )
+    return model
+
+
+def test_weight_average_is_the_mean_of_the_steps_and_resumes(
+    small_study: dict, tmp_path: Path, monkeypatch
+) -> None:
+    """With average_from 1 of 3 epochs the run ends with the mean of the weights after each
+    step of epochs 2 and 3 (the same trajectory as without averaging, which the checkpoint
+    keeps), and a run interrupted in epoch 3 resumes to the same average, bit for bit."""
+    monkeypatch.chdir(tmp_path)
+    plain = load_params(_params_file(small_study, tmp_path, epochs=3, batch_size=2))
+    batches = len(read_split(small_study["split"]).train.keys) // 2
+    seen: list[dict[str, torch.Tensor]] = []  # the parameters before each training step
+
+    def recording(model, batch):
+        if model.training:
+            seen.append({k: v.detach().clone() for k, v in model.named_parameters()})
+        return PretrainLoss(plain, "multipoint")(model, batch)
+
+    last = _fit_model(plain, small_study, tmp_path / "plain", recording)
+    after_step = [*seen[1:], dict(last.named_parameters())]  # the weights after steps 1..3B
+    assert len(after_step) == 3 * batches
+    expected = {k: torch.stack([w[k] for w in after_step[batches:]]).mean(0) for k in after_step[0]}
+
+    params = load_params(
+        _params_file(small_study, tmp_path, epochs=3, batch_size=2, average_from=1)
+    )
+    averaged = _fit_model(params, small_study, tmp_path / "avg", PretrainLoss(params, "multipoint"))
+    got = dict(averaged.named_parameters())
+    assert all(torch.allclose(got[k], expected[k], atol=1e-6) for k in expected)
+    assert any(not torch.allclose(got[k], last.state_dict()[k], atol=1e-4) for k in expected)
+    ckpt = torch.load(tmp_path / "avg/c.ckpt", weights_only=False)
+    assert all(torch.equal(ckpt["model"][k], v) for k, v in last.state_dict().items())
+    assert int(ckpt["average"]["n_averaged"]) == 2 * batches
+
+    killed = tmp_path / "killed"
+    with pytest.raises(_Interrupted):
+        loss = _interrupt_after(PretrainLoss(params, "multipoint"), 2 * batches + 1)
+        _fit_model(params, small_study, killed, loss)
+    partial = torch.load(killed / "c.ckpt", weights_only=False)
+    assert partial["state"]["epoch"] == 2 and int(partial["average"]["n_averaged"]) == batches
+    resumed = _fit_model(params, small_study, killed, PretrainLoss(params, "multipoint"))
+    assert all(torch.equal(v, got[k]) for k, v in resumed.named_parameters())
+
+
+def test_average_from_must_leave_epochs_to_average() -> None:
+    from xspec.params import TrainParams
+
+    with pytest.raises(ValueError, match="average_from = 3 must be less than epochs = 3"):
+        TrainParams(epochs=3, average_from=3)

@@ -276,6 +276,10 @@ class TrainParams(Section):
     # BatchNorms normalise with their running statistics while training (a pretrained network's,
     # which short runs would otherwise drag towards a few batches'); the weights still train.
     freeze_batchnorm: bool = False
+    # From this many completed epochs on, the network the run ends with is the uniform average
+    # of the weights after every optimiser step (stochastic weight averaging, Izmailov et al.
+    # 2018, averaged densely as SWAD, Cha et al. 2021); null: the last step's weights.
+    average_from: NonNegativeInt | None = None
 
     @model_validator(mode="after")
     def _batch_splits(self) -> TrainParams:
@@ -283,6 +287,11 @@ class TrainParams(Section):
             raise ValueError(
                 f"batch_size = {self.batch_size} must be a multiple of processes = "
                 f"{self.processes} (each process takes an equal share of the global batch)"
+            )
+        if self.average_from is not None and self.average_from >= self.epochs:
+            raise ValueError(
+                f"average_from = {self.average_from} must be less than epochs = {self.epochs} "
+                "(the average starts after that many epochs)"
             )
         return self
 
@@ -293,6 +302,7 @@ class TrainOverrides(Section):
     epochs: NonNegativeInt | None = None
     lr: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None
     freeze_batchnorm: bool | None = None
+    average_from: NonNegativeInt | None = None
 
     def apply(self, train: TrainParams) -> TrainParams:
         """``train`` with this variant's values in place of the shared ones."""

@@ -2,8 +2,9 @@
 
 A checkpoint belongs to one run, named by the :func:`fingerprint` of what defines it; a
 checkpoint of another run is not resumed. It also holds the weights kept so far (the best epoch
-by the validation's monitor) and every logged number, so a resumed run rebuilds its logs and
-writes the kept weights only when it finishes, and a finished one just writes its outputs.
+by the validation's monitor), the running weight average (``TrainParams.average_from``) and
+every logged number, so a resumed run rebuilds its logs and writes the kept weights only when it
+finishes, and a finished one just writes its outputs.
 """
 
 from __future__ import annotations
@@ -40,10 +41,12 @@ class TrainState:
 
 @dataclass
 class Resumed:
-    """What :func:`try_resume` restored: the loop state and the kept weights (None if none)."""
+    """What :func:`try_resume` restored: the loop state, the kept weights and the weight
+    average's state dict (each None if none)."""
 
     state: TrainState
     best: dict[str, torch.Tensor] | None
+    average: dict[str, torch.Tensor] | None = None
 
 
 def fingerprint(config: Mapping[str, Any]) -> str:
@@ -72,9 +75,10 @@ def save_checkpoint(
     state: TrainState,
     run: str,
     best: Mapping[str, torch.Tensor] | None = None,
+    average: Mapping[str, torch.Tensor] | None = None,
 ) -> None:
     """Write the resumable checkpoint of run ``run`` atomically (temp file + rename), with the
-    kept weights ``best`` (a state dict) if any.
+    kept weights ``best`` and the weight average ``average`` (state dicts) if any.
 
     Its ``config`` is the network's (``model.config``), so :func:`xspec.model.io.load_model`
     reads the checkpoint as a model too.
@@ -91,6 +95,7 @@ def save_checkpoint(
             "rng": _rng_states(),
             "run": run,
             "best": None if best is None else dict(best),
+            "average": None if average is None else dict(average),
         },
         tmp,
     )
@@ -115,4 +120,4 @@ def try_resume(
     unwrap(model).load_state_dict(ckpt["model"])
     optimizer.load_state_dict(ckpt["optimizer"])
     _set_rng_states(ckpt["rng"])
-    return Resumed(state, ckpt.get("best"))
+    return Resumed(state, ckpt.get("best"), ckpt.get("average"))

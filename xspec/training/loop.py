@@ -12,6 +12,8 @@ every global batch.
 The parts, a module each: ``device`` (device, AMP), ``distributed`` (torchrun, DDP),
 ``sampler`` (data order), ``checkpoint`` (save, resume), ``live`` (dvclive logs),
 ``early_stopping`` (the monitored number, patience), ``validation`` (the per-epoch validation).
+With ``average_from`` set, :class:`torch.optim.swa_utils.AveragedModel` averages the weights after
+every step from that epoch on, and the run ends with the average.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from typing import Any
 import torch
 import torch.distributed as dist
 from torch import nn
+from torch.optim.swa_utils import AveragedModel
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
@@ -92,7 +95,9 @@ def fit(
             ``params.patience`` > 0, and the best weights); None: the losses only, judged by
             ``val/total``, minimised.
     Returns:
-        What was trained; the model holds the final weights (also in the checkpoint). With
+        What was trained; the model holds the final weights (also in the checkpoint), or with
+        ``params.average_from`` their average over the steps from that epoch on (the checkpoint
+        holds both; the per-epoch validation judges the trained weights, not the average). With
         ``params.epochs`` 0 that is the initial network, validated once, and the run writes
         every file a trained one does.
     """
@@ -109,6 +114,7 @@ def fit(
     resumed = try_resume(run.checkpoint, model, optimizer, run_id)
     state = resumed.state if resumed else TrainState()
     kept = resumed.best if resumed else None  # the weights of the best epoch so far
+    average = _weight_average(model, params, resumed.average if resumed else None)
     if resumed is not None and ddp.main:
         done = "finished" if state.finished else f"after epoch {state.epoch} (step {state.step})"
         print(f"resuming {run.checkpoint} {done}")
@@ -158,6 +164,8 @@ def fit(
             scaler.scale(losses["total"]).backward()
             scaler.step(optimizer)
             scaler.update()
+            if average is not None and epoch >= params.average_from:
+                average.update_parameters(model)
             state.step += 1
             state.steps.append(log.step(losses))
             if ddp.main:
@@ -172,7 +180,7 @@ def fit(
         log.epoch(record, step=state.step - 1)
         if ddp.main:
             log.set_step(state.step)
-            save_checkpoint(run.checkpoint, model, optimizer, state, run_id, kept)
+            save_checkpoint(run.checkpoint, model, optimizer, state, run_id, kept, _state(average))
         if stopped and ddp.main:
             print(
                 f"early stop: {validation.monitor.name} did not improve for {params.patience} "
@@ -181,12 +189,32 @@ def fit(
     if not state.finished:  # epochs 0: the untrained network is the result
         state.finished = True
         if ddp.main:
-            save_checkpoint(run.checkpoint, model, optimizer, state, run_id, kept)
+            save_checkpoint(run.checkpoint, model, optimizer, state, run_id, kept, _state(average))
     log.end()
+    if average is not None and int(average.n_averaged) > 0:
+        model.load_state_dict(average.module.state_dict())
     if best is not None and kept is not None:  # only a finished run writes its kept weights
         save_state(best, unwrap(model).config, kept)
     barrier(ddp)
     return FitResult(state.epoch, state.step, state.history, should_stop(state, params.patience))
+
+
+def _weight_average(
+    model: nn.Module, params: TrainParams, resumed: Mapping[str, torch.Tensor] | None
+) -> AveragedModel | None:
+    """The running uniform average of ``model``'s parameters (None without ``average_from``).
+    Its buffers (BatchNorm's statistics) follow the trained network's: frozen BatchNorms keep
+    the initial ones; training ones end at the last step's, not recomputed for the average."""
+    if params.average_from is None:
+        return None
+    average = AveragedModel(model, use_buffers=False)
+    if resumed is not None:
+        average.load_state_dict(resumed)
+    return average
+
+
+def _state(average: AveragedModel | None) -> dict[str, torch.Tensor] | None:
+    return None if average is None else average.state_dict()
 
 
 def _loaders(
