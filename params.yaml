@@ -104,6 +104,9 @@ pretrain:
     # no training or test flight has, alpha 0, 0.25, 0.5, 0.75, 1 register 31.7, 32.7, 34.7,
     # 38.7, 33.7 at 10 px (mean of 3 RANSAC seeds, the training of the run at 8fe5bae; README,
     # "Weight interpolation, judged at other hours"; scripts/weight_interpolation.py).
+    # train.average_from: 10 (the average of the weights after every step of the last 10
+    # epochs) was measured there under three trainings and not adopted: +2.3, +1.3, -2.0 of 96
+    # (README, "Weight averaging and three trainings, judged at other hours").
     xfeat_thermal:
       architecture: xfeat
       weighted_detector: true

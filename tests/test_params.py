@@ -55,6 +55,16 @@ class TestErrors:
         msg = self._error(tmp_path, raw)
         assert "split.val_fractoin" in msg and "unknown key" in msg and "0.3" in msg
 
+    def test_average_from_is_a_pretraining_key(self, tmp_path: Path, raw: dict) -> None:
+        raw["pretrain"]["variants"]["xfeat_thermal"]["train"]["average_from"] = 10
+        assert isinstance(load_params(_write(tmp_path, raw)), Params)
+        raw["pretrain"]["variants"]["xfeat_thermal"]["train"]["average_from"] = 20
+        assert "average_from = 20 must be less than epochs = 20" in self._error(tmp_path, raw)
+        del raw["pretrain"]["variants"]["xfeat_thermal"]["train"]["average_from"]
+        raw["finetune"]["variants"]["xfeat_base"]["train"]["average_from"] = 0
+        msg = self._error(tmp_path, raw)
+        assert "variants.xfeat_base.train.average_from" in msg and "best epoch" in msg, msg
+
     def test_report_method_not_evaluated(self, tmp_path: Path, raw: dict) -> None:
         raw["report"] = {"match_methods": ["sift", "surf"]}
         msg = self._error(tmp_path, raw)

@@ -310,6 +310,17 @@ class TrainOverrides(Section):
         return TrainParams.model_validate({**train.model_dump(), **update})
 
 
+def _check_variant_trains(train: TrainParams, variants: Mapping[str, Any]) -> None:
+    """Each variant's ``train`` applied to the shared one is valid (checked with the params,
+    not when the variant's stage starts); a ValueError names the variant."""
+    for name, variant in variants.items():
+        try:
+            variant.train.apply(train)
+        except ValidationError as err:
+            msgs = "; ".join(e["msg"].removeprefix("Value error, ") for e in err.errors())
+            raise ValueError(f"variants.{name}.train: {msgs}") from None
+
+
 class AugmentOverrides(Section):
     """A variant's own values of ``augment`` keys (unset: the shared value)."""
 
@@ -450,6 +461,24 @@ class FinetuneParams(Section):
     validation: ValidationParams = ValidationParams()
     variants: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], FinetuneVariant]
 
+    @model_validator(mode="after")
+    def _no_average(self) -> FinetuneParams:
+        # A fine-tune saves its best epoch's weights (by validation success), never the last
+        # ones, so an average of the steps would be computed and thrown away.
+        _check_variant_trains(self.train, self.variants)
+        keys = ["train"] if self.train.average_from is not None else []
+        keys += [
+            f"variants.{v}.train"
+            for v, s in self.variants.items()
+            if s.train.average_from is not None
+        ]
+        if keys:
+            raise ValueError(
+                f"{keys[0]}.average_from: fine-tuning keeps its best epoch's weights, so there is "
+                "no weight average to keep; average_from is a pretraining key"
+            )
+        return self
+
 
 class PretrainParams(Section):
     """Pretraining of MultiPoint and MultiPoint-W from scratch (stages pretrain@<variant>)."""
@@ -459,6 +488,11 @@ class PretrainParams(Section):
     # xspec.model.network.init_detector_prior); None keeps PyTorch's default initialisation.
     detector_prior: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None
     variants: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], PretrainVariant]
+
+    @model_validator(mode="after")
+    def _variant_trains(self) -> PretrainParams:
+        _check_variant_trains(self.train, self.variants)
+        return self
 
 
 class EvaluateMethod(Section):
