@@ -10,3 +10,4 @@ processes: 1
 patience: 0
 val_batches: 0
 freeze_batchnorm: true
+average_from:
