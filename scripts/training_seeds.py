@@ -13,8 +13,8 @@ study's evaluation protocol (``evaluate``) with the weighted RANSAC seed set to 
 ``--seeds``, through the predict stage's code (:func:`xspec.evaluation.runner.predict_method`).
 Prints the successes at each ``evaluate.thresholds.success_px`` per network, test set, pipeline
 and seed. The networks are other trainings of one recipe (``pretrain.train.seed``; README,
-"Weight averaging, judged at other hours"); the study's own network at seed 0 reproduces its
-rows in ``reports/results.duckdb``, which checks the path.
+"Weight averaging and three trainings, judged at other hours"); the study's own network at
+seed 0 reproduces its rows in ``reports/results.duckdb``, which checks the path.
 """
 
 from __future__ import annotations
