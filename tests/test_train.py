@@ -17,7 +17,7 @@ import yaml
 from xspec.data.split import read_split
 from xspec.model.io import load_model
 from xspec.model.network import MultiPoint
-from xspec.params import Params, load_params, read_yaml
+from xspec.params import Params, TrainParams, load_params, read_yaml
 from xspec.training.checkpoint import TrainState
 from xspec.training.early_stopping import Monitor, should_stop
 from xspec.training.loop import FitResult, Run, fit
@@ -387,7 +387,9 @@ def test_zero_epochs_stage_writes_every_output_with_the_initial_weights(
     assert [r["epoch"] for r in state["history"]] == [0]
 
 
-def _fit_model(params: Params, small_study: dict, run_dir: Path, loss_fn) -> torch.nn.Module:
+def _fit_model(
+    params: Params, train: TrainParams, small_study: dict, run_dir: Path, loss_fn
+) -> torch.nn.Module:
     split = read_split(small_study["split"])
     torch.manual_seed(0)
     model = MultiPoint(params.model.width, params.model.descriptor_dim)
@@ -396,7 +398,7 @@ def _fit_model(params: Params, small_study: dict, run_dir: Path, loss_fn) -> tor
         loss_fn,
         training_pairs(split.train, params.augment, 0),
         training_pairs(split.val, params.augment, 1),
-        params.pretrain.train,
+        train,
         Run({"test": "average"}, run_dir / "c.ckpt", run_dir / "live"),
     )
     return model
@@ -418,15 +420,15 @@ def test_weight_average_is_the_mean_of_the_steps_and_resumes(
             seen.append({k: v.detach().clone() for k, v in model.named_parameters()})
         return PretrainLoss(plain, "multipoint")(model, batch)
 
-    last = _fit_model(plain, small_study, tmp_path / "plain", recording)
+    last = _fit_model(plain, plain.pretrain.train, small_study, tmp_path / "plain", recording)
     after_step = [*seen[1:], dict(last.named_parameters())]  # the weights after steps 1..3B
     assert len(after_step) == 3 * batches
     expected = {k: torch.stack([w[k] for w in after_step[batches:]]).mean(0) for k in after_step[0]}
 
-    params = load_params(
-        _params_file(small_study, tmp_path, epochs=3, batch_size=2, average_from=1)
-    )
-    averaged = _fit_model(params, small_study, tmp_path / "avg", PretrainLoss(params, "multipoint"))
+    # The shared section alone: the small study's one-epoch variants could not average from 1.
+    train = TrainParams.model_validate({**plain.pretrain.train.model_dump(), "average_from": 1})
+    loss = PretrainLoss(plain, "multipoint")
+    averaged = _fit_model(plain, train, small_study, tmp_path / "avg", loss)
     got = dict(averaged.named_parameters())
     assert all(torch.allclose(got[k], expected[k], atol=1e-6) for k in expected)
     assert any(not torch.allclose(got[k], last.state_dict()[k], atol=1e-4) for k in expected)
@@ -436,16 +438,13 @@ def test_weight_average_is_the_mean_of_the_steps_and_resumes(
 
     killed = tmp_path / "killed"
     with pytest.raises(_Interrupted):
-        loss = _interrupt_after(PretrainLoss(params, "multipoint"), 2 * batches + 1)
-        _fit_model(params, small_study, killed, loss)
+        _fit_model(plain, train, small_study, killed, _interrupt_after(loss, 2 * batches + 1))
     partial = torch.load(killed / "c.ckpt", weights_only=False)
     assert partial["state"]["epoch"] == 2 and int(partial["average"]["n_averaged"]) == batches
-    resumed = _fit_model(params, small_study, killed, PretrainLoss(params, "multipoint"))
+    resumed = _fit_model(plain, train, small_study, killed, loss)
     assert all(torch.equal(v, got[k]) for k, v in resumed.named_parameters())
 
 
 def test_average_from_must_leave_epochs_to_average() -> None:
-    from xspec.params import TrainParams
-
     with pytest.raises(ValueError, match="average_from = 3 must be less than epochs = 3"):
         TrainParams(epochs=3, average_from=3)
