@@ -23,6 +23,7 @@ import argparse
 import math
 from pathlib import Path
 
+from xspec.data.generate import FILE_NAMES
 from xspec.data.hdf5 import check_image_file
 from xspec.data.split import Subset, read_split
 from xspec.evaluation.predict import read_predictions
@@ -36,10 +37,10 @@ def test_sets(study: Path) -> dict[str, Subset]:
     test = read_split(study / "data/split.json").test  # its paths are the study's, relative
     labels = None if test.labels is None else str(study / test.labels)
     first = Subset(str(study / test.images), labels, test.keys)
-    second = study / "data/second_test"
-    images = second / "test.hdf5"
+    second = study / "data/second_test"  # the second_test stage's --data
+    images, labels = second / FILE_NAMES["test_images"], second / FILE_NAMES["test_labels"]
     keys = list(check_image_file(images))
-    return {"first": first, "second": Subset(str(images), str(second / "test_labels.hdf5"), keys)}
+    return {"first": first, "second": Subset(str(images), str(labels), keys)}
 
 
 def successes(path: Path, thresholds: list[float]) -> dict[str, list[int]]:
