@@ -2,13 +2,16 @@
 that no training or test flight has.
 
     python scripts/weight_interpolation.py models/pretrain/xfeat_thermal.ckpt \
-        [--root /tmp/weight_interpolation] [--alphas 0 0.25 0.5 0.75 1] [--seeds 3] [--average]
+        [--root /tmp/weight_interpolation] [--alphas 0 0.25 0.5 0.75 1] [--seeds 3] [--average] \
+        [--flights hours|haze]
 
 The held-out validation pairs of the split come from the training flights, at their hours; the
 test sets' flights have other hours, and there our training's lead on those pairs did not hold
 (README, "Held-out validation and the test sets disagree"). So this renders a validation set of
 its own (:data:`FLIGHTS`, seed :data:`SEED`: four flights at 9:00, 13:30, 18:18 and 21:00, 24
-pairs each, at ``synthesize``'s size) into ``ROOT/valhours``, writes the networks
+pairs each, at ``synthesize``'s size) into ``ROOT/valhours`` (``--flights haze``:
+:data:`HAZE_FLIGHTS`, the haze extremes 0.25 and 0.05 at 6:00, 11:00, 16:00 and 20:00, into
+``ROOT/valhaze``), writes the networks
 theta_0 + alpha (theta - theta_0) of the packaged weights theta_0 and the trained theta
 (:func:`xspec.training.interpolation.interpolate_weights`) to ``ROOT/alpha_<a>.pt``, and runs
 the study's weighted pipeline on them with ``scripts/consensus_variants.py --variants paper``
@@ -18,7 +21,8 @@ successes at 10 px per alpha, seed and flight. Never reads either test set.
 ``trained``: the trained network, a ``.pt`` or the pretraining stage's training checkpoint
 (``models/pretrain/xfeat_thermal.ckpt`` holds the trained weights; the stage's ``.pt`` is
 already interpolated when ``weight_interpolation`` < 1). The README's "Weight interpolation,
-judged at other hours" gives the run (logs in ``runs/weight_interpolation/``).
+judged at other hours" gives the run (logs in ``runs/weight_interpolation/``), and "At the haze
+extremes" the haze flights' (``runs/haze_validation/``).
 """
 
 from __future__ import annotations
@@ -51,19 +55,35 @@ FLIGHTS = [
     FlightParams(name="v03_evening18", hour=18.3, split="test", pairs=24, haze=0.15),
     FlightParams(name="v04_night21", hour=21.0, split="test", pairs=24, haze=0.10),
 ]
+# The haze extremes that the flights of params.yaml span (0.05 and 0.25), which FLIGHTS
+# (0.10-0.15) lacks, at hours no other flight has (runs/haze_validation/decision_rule.txt).
+HAZE_FLIGHTS = [
+    FlightParams(name="v05_dawn6", hour=6.0, split="test", pairs=24, haze=0.25),
+    FlightParams(name="v06_morning11", hour=11.0, split="test", pairs=24, haze=0.05),
+    FlightParams(name="v07_afternoon16", hour=16.0, split="test", pairs=24, haze=0.05),
+    FlightParams(name="v08_dusk20", hour=20.0, split="test", pairs=24, haze=0.25),
+]
+# A diagnostic, not a validation set for choices: the second test set's late-afternoon conditions
+# (second_test.flights in params.yaml) with this seed's scenes, to tell whether a deficit on that
+# flight belongs to the condition or to its 24 scenes.
+SECOND_CONDITIONS = [
+    FlightParams(name="v09_lateafternoon16h30", hour=16.5, split="test", pairs=48, haze=0.05),
+]
+FLIGHT_SETS = {"hours": FLIGHTS, "haze": HAZE_FLIGHTS, "second_conditions": SECOND_CONDITIONS}
 CONSENSUS = Path(__file__).resolve().parent / "consensus_variants.py"
 PAIR_LINE = re.compile(r"^(\S+)_\d{5} paper=(\S+)$")
 
 
-def render(root: Path, params_path: str) -> Path:
-    """The validation set and a split manifest whose ``val`` is all of it."""
+def render(root: Path, params_path: str, flight_set: str = "hours") -> Path:
+    """The validation set of ``FLIGHT_SETS[flight_set]`` and a split manifest whose ``val`` is
+    all of it."""
     synth = load_params(params_path).synthesize
-    data = root / "valhours"
+    data = root / ("valhours" if flight_set == "hours" else f"val{flight_set}")
     if not (data / FILE_NAMES["test_images"]).is_file():
-        generate_test_set(SEED, synth.height, synth.width, FLIGHTS, data)
+        generate_test_set(SEED, synth.height, synth.width, FLIGHT_SETS[flight_set], data)
     images, labels = data / FILE_NAMES["test_images"], data / FILE_NAMES["test_labels"]
     subset = {"images": str(images), "labels": str(labels), "keys": list(check_image_file(images))}
-    split = root / "split_valhours.json"
+    split = data.with_name(f"split_{data.name}.json")
     split.write_text(json.dumps({"source": "synthetic", "train": subset, "val": subset,
                                  "test": subset}))  # fmt: skip
     return split
@@ -112,11 +132,17 @@ def main() -> None:
     ap.add_argument(
         "--average", action="store_true", help="the checkpoint's weight average (average_from)"
     )
+    ap.add_argument(
+        "--flights", choices=sorted(FLIGHT_SETS), default="hours",
+        help="the validation flights: FLIGHTS (hours), HAZE_FLIGHTS (haze) or the diagnostic "
+        "SECOND_CONDITIONS (second_conditions)",
+    )  # fmt: skip
     args = ap.parse_args()
+    flights_judged = FLIGHT_SETS[args.flights]
 
     root = Path(args.root)
     root.mkdir(parents=True, exist_ok=True)
-    split = render(root, args.params)
+    split = render(root, args.params, args.flights)
     trained = trained_network(args.trained, args.average)
     if not isinstance(trained, XFeatBackbone):
         sys.exit(f"{args.trained}: not an XFeat network; theta_0 here is XFeat's packaged weights")
@@ -128,7 +154,7 @@ def main() -> None:
         weights, log = root / f"alpha_{alpha:g}.pt", root / f"alpha_{alpha:g}.log"
         save_weights(weights, net)
         cmd = [sys.executable, str(CONSENSUS), str(weights), "--params", args.params,
-               "--split", str(split), "--pairs", str(sum(f.pairs for f in FLIGHTS)),
+               "--split", str(split), "--pairs", str(sum(f.pairs for f in flights_judged)),
                "--variants", "paper", "--seeds", str(args.seeds),
                "--success", str(args.success)]  # fmt: skip
         with log.open("w") as f:
@@ -137,7 +163,8 @@ def main() -> None:
         total = [sum(c) for c in zip(*flights.values(), strict=True)]
         rows.append((alpha, total, flights))
         print(f"alpha {alpha:g}: {total} (mean {sum(total) / len(total):.1f})", flush=True)
-    print(f"\nsuccesses at {args.success:g} px of {sum(f.pairs for f in FLIGHTS)} per RANSAC seed")
+    pairs = sum(f.pairs for f in flights_judged)
+    print(f"\nsuccesses at {args.success:g} px of {pairs} per RANSAC seed")
     names = sorted(rows[0][2])
     print("| alpha | " + " | ".join(names) + " | all | mean |")
     print("| --- " * (len(names) + 3) + "|")

@@ -115,3 +115,57 @@ def test_the_scripts_log_parser_counts_successes_per_flight_and_seed(tmp_path: P
     )
     assert script.successes(log, 10.0) == {"v01_morning9": [2, 1, 1], "v04_night21": [0, 0, 0]}
     assert script.successes(log, 2.5) == {"v01_morning9": [0, 1, 1], "v04_night21": [0, 0, 0]}
+
+
+def test_the_scripts_validation_flights_fly_at_hours_no_other_flight_has() -> None:
+    """scripts/weight_interpolation.py judges at other hours: none of its validation flights
+    shares an hour or a name with a training or test flight of params.yaml, and the haze set
+    spans the haze extremes that those flights span. Its diagnostic set has the conditions of a
+    second test flight, under another name (other scenes)."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts/weight_interpolation.py"
+    spec = importlib.util.spec_from_file_location("weight_interpolation", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    params = load_params(Path(__file__).resolve().parents[1] / "params.yaml")
+    study = [*params.synthesize.flights, *params.second_test.flights]
+    judged = [*script.FLIGHTS, *script.HAZE_FLIGHTS]
+    assert {f.hour for f in judged}.isdisjoint(f.hour for f in study)
+    assert {f.name for f in judged}.isdisjoint(f.name for f in study)
+    assert len({f.name for f in judged}) == len(judged)
+    hazes = [f.haze for f in script.HAZE_FLIGHTS]
+    assert min(hazes) == min(f.haze for f in study)
+    assert max(hazes) == max(f.haze for f in study)
+    (diagnostic,) = script.SECOND_CONDITIONS
+    conditions = {(f.hour, f.haze) for f in params.second_test.flights}
+    assert (diagnostic.hour, diagnostic.haze) in conditions
+    assert diagnostic.name not in {f.name for f in [*study, *judged]}
+
+
+def test_the_validation_summary_merges_disjoint_flights_and_refuses_overlaps(
+    tmp_path: Path,
+) -> None:
+    """scripts/validation_summary.py adds one network's logs on disjoint flight sets, and
+    refuses a flight that two of its logs hold (it would be counted twice)."""
+    import importlib.util
+
+    root = Path(__file__).resolve().parents[1] / "scripts"
+    modules = {}
+    for name in ("weight_interpolation", "validation_summary"):
+        spec = importlib.util.spec_from_file_location(name, root / f"{name}.py")
+        modules[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(modules[name])
+    parse, combined = (
+        modules["weight_interpolation"].successes,
+        modules["validation_summary"].combined,
+    )
+    hours, haze = tmp_path / "hours.log", tmp_path / "haze.log"
+    hours.write_text("v01_morning9_00000 paper=3.2/12.0/F\nv01_morning9_00001 paper=9.9/1.0/2.0\n")
+    haze.write_text("v07_afternoon16_00000 paper=4.0/F/30.0\n")
+    assert combined([hours, haze], 10.0, parse) == {
+        "v01_morning9": [2, 1, 1],
+        "v07_afternoon16": [1, 0, 0],
+    }
+    with pytest.raises(SystemExit, match="v01_morning9"):
+        combined([hours, hours], 10.0, parse)
