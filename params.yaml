@@ -106,7 +106,10 @@ pretrain:
     # "Weight interpolation, judged at other hours"; scripts/weight_interpolation.py).
     # train.average_from: 10 (the average of the weights after every step of the last 10
     # epochs) was measured there under three trainings and not adopted: +2.3, +1.3, -2.0 of 96
-    # (README, "Weight averaging and three trainings, judged at other hours").
+    # (README, "Weight averaging and three trainings, judged at other hours"). On 192 pairs at
+    # other hours (the haze extremes added) alpha 0.5 trailed 0.75 under three trainings, and
+    # detector: 4.0 was measured and not adopted (README, "At the haze extremes, ..." and
+    # "The detector loss's weight").
     xfeat_thermal:
       architecture: xfeat
       weighted_detector: true
