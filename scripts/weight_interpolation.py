@@ -3,7 +3,7 @@ that no training or test flight has.
 
     python scripts/weight_interpolation.py models/pretrain/xfeat_thermal.ckpt \
         [--root /tmp/weight_interpolation] [--alphas 0 0.25 0.5 0.75 1] [--seeds 3] [--average] \
-        [--flights hours|haze]
+        [--flights hours|haze|second_conditions]
 
 The held-out validation pairs of the split come from the training flights, at their hours; the
 test sets' flights have other hours, and there our training's lead on those pairs did not hold
@@ -11,7 +11,8 @@ test sets' flights have other hours, and there our training's lead on those pair
 its own (:data:`FLIGHTS`, seed :data:`SEED`: four flights at 9:00, 13:30, 18:18 and 21:00, 24
 pairs each, at ``synthesize``'s size) into ``ROOT/valhours`` (``--flights haze``:
 :data:`HAZE_FLIGHTS`, the haze extremes 0.25 and 0.05 at 6:00, 11:00, 16:00 and 20:00, into
-``ROOT/valhaze``), writes the networks
+``ROOT/valhaze``; ``--flights second_conditions``: :data:`SECOND_CONDITIONS`, a diagnostic
+that chooses nothing), writes the networks
 theta_0 + alpha (theta - theta_0) of the packaged weights theta_0 and the trained theta
 (:func:`xspec.training.interpolation.interpolate_weights`) to ``ROOT/alpha_<a>.pt``, and runs
 the study's weighted pipeline on them with ``scripts/consensus_variants.py --variants paper``

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
 from pathlib import Path
+from types import ModuleType
 
 import pytest
 import torch
@@ -97,15 +99,19 @@ def test_pretraining_saves_the_interpolated_network_from_the_same_run(
             torch.testing.assert_close(mid[f"net.{k}"], expected, rtol=0, atol=1e-6)
 
 
+def _script(name: str) -> ModuleType:
+    """The module of ``scripts/<name>.py`` (the scripts are not a package)."""
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def test_the_scripts_log_parser_counts_successes_per_flight_and_seed(tmp_path: Path) -> None:
     """scripts/weight_interpolation.py reads consensus_variants' per-pair lines (one corner
     error per seed, F for a failed estimate) into successes per flight and seed."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "scripts/weight_interpolation.py"
-    spec = importlib.util.spec_from_file_location("weight_interpolation", path)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = _script("weight_interpolation")
     log = tmp_path / "alpha.log"
     log.write_text(
         "v01_morning9_00000 paper=3.2/12.0/F\n"
@@ -122,12 +128,7 @@ def test_the_scripts_validation_flights_fly_at_hours_no_other_flight_has() -> No
     shares an hour or a name with a training or test flight of params.yaml, and the haze set
     spans the haze extremes that those flights span. Its diagnostic set has the conditions of a
     second test flight, under another name (other scenes)."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "scripts/weight_interpolation.py"
-    spec = importlib.util.spec_from_file_location("weight_interpolation", path)
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = _script("weight_interpolation")
     params = load_params(Path(__file__).resolve().parents[1] / "params.yaml")
     study = [*params.synthesize.flights, *params.second_test.flights]
     judged = [*script.FLIGHTS, *script.HAZE_FLIGHTS]
@@ -148,18 +149,8 @@ def test_the_validation_summary_merges_disjoint_flights_and_refuses_overlaps(
 ) -> None:
     """scripts/validation_summary.py adds one network's logs on disjoint flight sets, and
     refuses a flight that two of its logs hold (it would be counted twice)."""
-    import importlib.util
-
-    root = Path(__file__).resolve().parents[1] / "scripts"
-    modules = {}
-    for name in ("weight_interpolation", "validation_summary"):
-        spec = importlib.util.spec_from_file_location(name, root / f"{name}.py")
-        modules[name] = importlib.util.module_from_spec(spec)
-        spec.loader.exec_module(modules[name])
-    parse, combined = (
-        modules["weight_interpolation"].successes,
-        modules["validation_summary"].combined,
-    )
+    parse = _script("weight_interpolation").successes
+    combined = _script("validation_summary").combined
     hours, haze = tmp_path / "hours.log", tmp_path / "haze.log"
     hours.write_text("v01_morning9_00000 paper=3.2/12.0/F\nv01_morning9_00001 paper=9.9/1.0/2.0\n")
     haze.write_text("v07_afternoon16_00000 paper=4.0/F/30.0\n")
