@@ -79,7 +79,7 @@ def render(root: Path, params_path: str, flight_set: str = "hours") -> Path:
     """The validation set of ``FLIGHT_SETS[flight_set]`` and a split manifest whose ``val`` is
     all of it."""
     synth = load_params(params_path).synthesize
-    data = root / ("valhours" if flight_set == "hours" else f"val{flight_set}")
+    data = root / f"val{flight_set}"  # valhours, valhaze, valsecond_conditions
     if not (data / FILE_NAMES["test_images"]).is_file():
         generate_test_set(SEED, synth.height, synth.width, FLIGHT_SETS[flight_set], data)
     images, labels = data / FILE_NAMES["test_images"], data / FILE_NAMES["test_labels"]
