@@ -78,6 +78,7 @@ stages:
         - xspec/training/interpolation.py
         - xspec/training/live.py
         - xspec/training/loop.py
+        - xspec/training/optimizer.py
         - xspec/training/losses.py
         - xspec/training/pretrain.py
         - xspec/training/sampler.py

@@ -65,6 +65,15 @@ class TestErrors:
         msg = self._error(tmp_path, raw)
         assert "variants.xfeat_base.train.average_from" in msg and "best epoch" in msg, msg
 
+    def test_keypoint_lr_factor_is_a_variant_key(self, tmp_path: Path, raw: dict) -> None:
+        raw["pretrain"]["variants"]["xfeat_thermal"]["train"]["keypoint_lr_factor"] = 10.0
+        params = load_params(_write(tmp_path, raw))
+        variant = params.pretrain.variants["xfeat_thermal"]
+        assert variant.train.apply(params.pretrain.train).keypoint_lr_factor == 10.0
+        raw["pretrain"]["variants"]["xfeat_thermal"]["train"]["keypoint_lr_factor"] = 0.0
+        msg = self._error(tmp_path, raw)
+        assert "xfeat_thermal.train.keypoint_lr_factor = 0.0" in msg and "greater than 0" in msg
+
     def test_report_method_not_evaluated(self, tmp_path: Path, raw: dict) -> None:
         raw["report"] = {"match_methods": ["sift", "surf"]}
         msg = self._error(tmp_path, raw)

@@ -280,6 +280,10 @@ class TrainParams(Section):
     # of the weights after every optimiser step (stochastic weight averaging, Izmailov et al.
     # 2018, averaged densely as SWAD, Cha et al. 2021); null: the last step's weights.
     average_from: NonNegativeInt | None = None
+    # The keypoint head's learning rate is lr x this (XFeat's keypoint head, which sees raw
+    # pixels, or MultiPoint's detector head). Only the detector loss reaches XFeat's, and Adam's
+    # steps do not scale with a loss's weight, so this, not the weight, trains it harder.
+    keypoint_lr_factor: Annotated[float, Field(gt=0.0, le=1000.0)] = 1.0
 
     @model_validator(mode="after")
     def _batch_splits(self) -> TrainParams:
@@ -303,6 +307,7 @@ class TrainOverrides(Section):
     lr: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None
     freeze_batchnorm: bool | None = None
     average_from: NonNegativeInt | None = None
+    keypoint_lr_factor: Annotated[float, Field(gt=0.0, le=1000.0)] | None = None
 
     def apply(self, train: TrainParams) -> TrainParams:
         """``train`` with this variant's values in place of the shared ones."""

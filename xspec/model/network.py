@@ -99,6 +99,11 @@ class MultiPoint(nn.Module):
         descriptors = F.normalize(self.descriptor(features), dim=1)
         return {"logits": self.detector(features), "descriptors": descriptors}
 
+    @property
+    def keypoint_head(self) -> nn.Module:
+        """The layers only the keypoint logits depend on (the detector head)."""
+        return self.detector
+
 
 @torch.no_grad()
 def init_detector_prior(model: MultiPoint, keypoint_share: float) -> None:

@@ -63,6 +63,12 @@ class XFeatBackbone(nn.Module):
             "reliability": reliability,
         }
 
+    @property
+    def keypoint_head(self) -> nn.Module:
+        """The layers only the keypoint logits depend on: XFeat's keypoint head, on raw 8x8
+        windows (no backbone feature reaches it)."""
+        return self.net.keypoint_head
+
 
 def packaged_state_dict() -> dict[str, Tensor]:
     """The wheel's XFeat weights without the fine matcher's, on the CPU."""

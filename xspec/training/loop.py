@@ -11,7 +11,8 @@ every global batch.
 
 The parts, a module each: ``device`` (device, AMP), ``distributed`` (torchrun, DDP),
 ``sampler`` (data order), ``checkpoint`` (save, resume), ``live`` (dvclive logs),
-``early_stopping`` (the monitored number, patience), ``validation`` (the per-epoch validation).
+``early_stopping`` (the monitored number, patience), ``validation`` (the per-epoch validation),
+``optimizer`` (Adam, the keypoint head at its own learning rate if asked).
 With ``average_from`` set, :class:`torch.optim.swa_utils.AveragedModel` averages the weights after
 every step from that epoch on, and the run ends with the average.
 """
@@ -45,6 +46,7 @@ from xspec.training.distributed import (
 )
 from xspec.training.early_stopping import should_stop
 from xspec.training.live import TrainLog
+from xspec.training.optimizer import adam
 from xspec.training.sampler import EpochSampler
 from xspec.training.validation import LossFn, Validation, validate
 
@@ -89,7 +91,8 @@ def fit(
 
     Args:
         train_set, val_set: datasets of dict items with a ``set_epoch(epoch)`` method.
-        params: the loop's params (epochs, batch, lr, seed, device, amp, workers, patience).
+        params: the loop's params (epochs, batch, lr, keypoint_lr_factor, seed, device, amp,
+            workers, patience).
         run: what defines the run and its files (checkpoint, dvclive folder, best weights).
         validation: extra validation metrics and the monitored number (early stopping with
             ``params.patience`` > 0, and the best weights); None: the losses only, judged by
@@ -109,7 +112,7 @@ def fit(
     model.to(device)
     if params.channels_last:
         model.to(memory_format=torch.channels_last)
-    optimizer = torch.optim.Adam(model.parameters(), lr=params.lr)
+    optimizer = adam(model, params.lr, params.keypoint_lr_factor)
     run_id = fingerprint(run.config)
     resumed = try_resume(run.checkpoint, model, optimizer, run_id)
     state = resumed.state if resumed else TrainState()
