@@ -109,13 +109,15 @@ pretrain:
     # (README, "Weight averaging and three trainings, judged at other hours"). On 192 pairs at
     # other hours (the haze extremes added) alpha 0.5 trailed 0.75 under three trainings, and
     # detector: 4.0 was measured and not adopted (README, "At the haze extremes, ..." and
-    # "The detector loss's weight").
+    # "The detector loss's weight"). The keypoint head (which only the detector loss reaches)
+    # trains at 10 x lr: on those 192 pairs, under three trainings, 76.0, 78.3, 74.7 against
+    # 71.0, 75.3, 72.0 at 10 px (README, "The keypoint head's own learning rate").
     xfeat_thermal:
       architecture: xfeat
       weighted_detector: true
       detector: 1.0
       descriptor_loss: dual_softmax
-      train: {epochs: 20, lr: 0.0003, freeze_batchnorm: true}
+      train: {epochs: 20, lr: 0.0003, freeze_batchnorm: true, keypoint_lr_factor: 10.0}
       augment: {rotation: 0.785}
       weight_interpolation: 0.75
 
