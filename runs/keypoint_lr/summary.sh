@@ -9,3 +9,14 @@ python scripts/validation_summary.py \
   seed2_factor1=$W/s2_raw/alpha_0.75.log,$H/s2_haze/alpha_0.75.log \
   seed2_factor10=$R/kl10_s2_hours/alpha_0.75.log,$R/kl10_s2_haze/alpha_0.75.log \
   --px 5 10 25
+echo
+echo "# diagnostic (chooses nothing; run after the choice): 48 pairs at the second test set's late-afternoon conditions, other scenes"
+python scripts/validation_summary.py \
+  packaged=$H/s0_second/alpha_0.log \
+  seed0_factor1=$H/s0_second/alpha_0.75.log \
+  seed0_factor10=$R/kl10_s0_second/alpha_0.75.log \
+  seed1_factor1=$H/s1_second/alpha_0.75.log \
+  seed1_factor10=$R/kl10_s1_second/alpha_0.75.log \
+  seed2_factor1=$H/s2_second/alpha_0.75.log \
+  seed2_factor10=$R/kl10_s2_second/alpha_0.75.log \
+  --px 2 5 10 25

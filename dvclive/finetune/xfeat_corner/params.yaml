@@ -11,3 +11,4 @@ patience: 0
 val_batches: 0
 freeze_batchnorm: true
 average_from:
+keypoint_lr_factor: 1.0
