@@ -113,7 +113,12 @@ def main() -> None:
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--lr", type=float, default=1e-4)
     ap.add_argument("--freeze-bn", action="store_true")
-    ap.add_argument("--train", choices=["all", "descriptor"], default="all")
+    ap.add_argument(
+        "--train", choices=["all", "descriptor"], default="all",
+        help="descriptor: freeze the keypoint and reliability heads. With --det 0 and "
+        "--transfer 0 no loss reaches them, so it trains what 'all' trains (the kept runs "
+        "that name it are such runs)",
+    )  # fmt: skip
     ap.add_argument("--desc", choices=["hinge", "dual_softmax"], default="dual_softmax")
     ap.add_argument("--desc-weight", type=float, default=1.0)
     ap.add_argument("--temperature", type=float, default=0.1)
