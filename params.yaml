@@ -111,13 +111,16 @@ pretrain:
     # detector: 4.0 was measured and not adopted (README, "At the haze extremes, ..." and
     # "The detector loss's weight"). The keypoint head (which only the detector loss reaches)
     # trains at 10 x lr: on those 192 pairs, under three trainings, 76.0, 78.3, 74.7 against
-    # 71.0, 75.3, 72.0 at 10 px (README, "The keypoint head's own learning rate").
+    # 71.0, 75.3, 72.0 at 10 px (README, "The keypoint head's own learning rate"). 30 epochs
+    # instead of 20: on those 192 pairs, under three trainings, 81.0, 81.0, 76.7 against 76.0,
+    # 78.3, 74.7 (README, "Thirty epochs instead of twenty"; the rule that adopted it is
+    # runs/keypoint_lr/decision_rule_epochs30.txt).
     xfeat_thermal:
       architecture: xfeat
       weighted_detector: true
       detector: 1.0
       descriptor_loss: dual_softmax
-      train: {epochs: 20, lr: 0.0003, freeze_batchnorm: true, keypoint_lr_factor: 10.0}
+      train: {epochs: 30, lr: 0.0003, freeze_batchnorm: true, keypoint_lr_factor: 10.0}
       augment: {rotation: 0.785}
       weight_interpolation: 0.75
 
