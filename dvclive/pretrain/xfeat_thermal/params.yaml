@@ -1,5 +1,5 @@
 seed: 0
-epochs: 20
+epochs: 30
 batch_size: 8
 lr: 0.0003
 device: auto
