@@ -56,9 +56,11 @@ class TestErrors:
         assert "split.val_fractoin" in msg and "unknown key" in msg and "0.3" in msg
 
     def test_average_from_is_a_pretraining_key(self, tmp_path: Path, raw: dict) -> None:
-        raw["pretrain"]["variants"]["xfeat_thermal"]["train"]["average_from"] = 10
+        train = raw["pretrain"]["variants"]["xfeat_thermal"]["train"]
+        train["epochs"] = 20  # whatever params.yaml trains, the bound is the variant's epochs
+        train["average_from"] = 10
         assert isinstance(load_params(_write(tmp_path, raw)), Params)
-        raw["pretrain"]["variants"]["xfeat_thermal"]["train"]["average_from"] = 20
+        train["average_from"] = 20
         assert "average_from = 20 must be less than epochs = 20" in self._error(tmp_path, raw)
         del raw["pretrain"]["variants"]["xfeat_thermal"]["train"]["average_from"]
         raw["finetune"]["variants"]["xfeat_base"]["train"]["average_from"] = 0
