@@ -26,7 +26,8 @@ from xspec.evaluation.results import ResultsError, build_database, open_database
 from xspec.model.io import save_weights
 from xspec.model.network import MultiPoint
 from xspec.params import FlightParams, SynthesizeParams, load_params
-from xspec.report.tables import load_paper, render_report
+from xspec.report.intervals import paired_difference
+from xspec.report.tables import NOT_RUN, load_paper, render_report
 
 from .conftest import ROOT, tiny_params
 from .test_results import make_study
@@ -270,3 +271,45 @@ def test_report_table_beside_table_one(database: dict) -> None:
     assert (
         "`second_test.seed` = 4" in section and "`s01_dawn` (6.5 h, haze 0.3, 1 pairs)" in section
     )
+
+
+def test_report_paired_differences_on_the_second_test_set(database: dict) -> None:
+    """The first set's comparisons whose two methods are in second_test.methods, repeated on
+    the second set's pairs: each cell is paired_difference of second_test_registration."""
+    db = database["db"]
+    con = open_database(db)
+    try:
+        text = render_report(con, SQL, load_paper(PAPER))
+    finally:
+        con.close()
+    heading = "## Paired differences on the second test set"
+    section = text[text.index(heading) : text.index("## Summary")]
+    rows = {
+        cells[1]: cells[2:]
+        for cells in (
+            [c.strip() for c in ln.strip("|").split("|")]
+            for ln in section.splitlines()[4:]
+            if ln.startswith("| ")
+        )
+    }
+    assert set(rows) == {"`superpoint` − `sift`", "`transfer` − `sift`"}  # both in METHODS
+    eps = database["params"].evaluate.thresholds.success_px
+    assert rows["`superpoint` − `sift`"] == [NOT_RUN] * (1 + len(eps))
+    expected = ["2"]
+    for e in eps:
+        ok = {
+            m: [
+                bool(x)
+                for (x,) in _fetch(
+                    db,
+                    f"SELECT NOT failed AND ace < {e} FROM second_test_registration "
+                    f"WHERE method = '{m}' AND pipeline = 'classical' ORDER BY pair",
+                )
+            ]
+            for m in ("transfer", "sift")
+        }
+        d = paired_difference(np.array(ok["transfer"]), np.array(ok["sift"]))
+        expected.append(f"{d.difference:+.3f} [{d.low:+.3f}, {d.high:+.3f}] ({d.wins}:{d.losses})")
+    assert rows["`transfer` − `sift`"] == expected
+    first = text[text.index("## Paired differences in success") : text.index(heading)]
+    assert "| classical | `transfer` − `sift` | 4 |" in first  # the first set's own pairs

@@ -8,7 +8,8 @@ carry 95 % exact binomial (Clopper–Pearson) intervals over the test pairs
 (``paired_comparisons.sql`` names them, ``pair_success.sql`` gives the per-pair successes) carry
 Tango's score interval (:func:`xspec.report.intervals.paired_difference`). The second, held-out
 test set's table (``second_test_success.sql``) puts each method of ``second_test.methods`` on
-both test sets side by side. A method that was not run reads "not run" in every cell, never a
+both test sets side by side, and the paired differences between two such methods are repeated
+on its pairs. A method that was not run reads "not run" in every cell, never a
 number.
 """
 
@@ -278,10 +279,14 @@ def table4(records: Sequence[dict[str, Any]], paper: Paper) -> str:
 PairKey = tuple[str, str, float]  # (method, pipeline, eps)
 
 
-def _pair_outcomes(pair_rows: Sequence[dict[str, Any]]) -> dict[PairKey, dict[str, bool]]:
-    """Rows of ``pair_success.sql`` -> {(method, pipeline, eps): {pair: success}}."""
+def _pair_outcomes(
+    pair_rows: Sequence[dict[str, Any]], test_set: str
+) -> dict[PairKey, dict[str, bool]]:
+    """Rows of ``pair_success.sql`` of one test set -> {(method, pipeline, eps): {pair: ok}}."""
     out: dict[PairKey, dict[str, bool]] = {}
     for r in pair_rows:
+        if r["test_set"] != test_set:
+            continue
         key = (r["method"], r["pipeline"], float(r["eps"]))
         out.setdefault(key, {})[r["pair"]] = bool(r["success"])
     return out
@@ -305,7 +310,10 @@ def _difference_cell(
 
 
 def paired_table(
-    comparisons: Sequence[dict[str, Any]], pair_rows: Sequence[dict[str, Any]], eps: Sequence[float]
+    comparisons: Sequence[dict[str, Any]],
+    pair_rows: Sequence[dict[str, Any]],
+    eps: Sequence[float],
+    test_set: str = "test",
 ) -> str:
     """The paired differences: per comparison (``paired_comparisons.sql``) and success
     threshold, method minus reference with Tango's interval and the discordant counts.
@@ -314,8 +322,9 @@ def paired_table(
         comparisons: rows of ``paired_comparisons.sql``.
         pair_rows: rows of ``pair_success.sql``.
         eps: the success thresholds (``evaluate.thresholds.success_px``).
+        test_set: whose pairs: ``"test"`` (the first test set) or ``"second_test"``.
     """
-    outcomes = _pair_outcomes(pair_rows)
+    outcomes = _pair_outcomes(pair_rows, test_set)
     header = ["pipeline", "method − reference", "pairs", *(f"Δ ACE < {e:g} px" for e in eps)]
     out: list[list[str]] = []
     for c in comparisons:
@@ -359,6 +368,25 @@ def _paired_notes(comparisons: Sequence[dict[str, Any]]) -> str:
         "the same extraction and pipelines (`xfeat_net`) and, on the classical pipeline, minus "
         "`xfeat_rot` and `sift_rot` (rotation search on for all); `xfeat` − `sift` and "
         "`xfeat_rot` − `sift_rot`."
+    )
+
+
+def second_test_paired(
+    params: dict[str, Any],
+    comparisons: Sequence[dict[str, Any]],
+    pair_rows: Sequence[dict[str, Any]],
+    eps: Sequence[float],
+) -> str:
+    """The comparisons of the table above whose method and reference are both in
+    ``second_test.methods``, on the second test set's pairs, with their note."""
+    methods = set((params.get("second_test") or {}).get("methods", []))
+    kept = [c for c in comparisons if {c["method"], c["reference"]} <= methods]
+    if not kept:
+        return "No comparison of the table above has both methods in `second_test.methods`.\n"
+    return paired_table(kept, pair_rows, eps, "second_test") + (
+        "\n- The comparisons of the table above whose two methods are both in "
+        "`second_test.methods`, on the second test set's pairs (`pair_success.sql`, "
+        "`test_set = 'second_test'`); cells as above.\n"
     )
 
 
@@ -452,6 +480,9 @@ def render_report(con: duckdb.DuckDBPyConnection, sql_dir: str | Path, paper: Pa
         "## Paired differences in success\n\n"
         + paired_table(results["paired_comparisons.sql"], results["pair_success.sql"], eps)
         + _paired_notes(results["paired_comparisons.sql"]),
+        "## Paired differences on the second test set\n\n"
+        + second_test_paired(params, results["paired_comparisons.sql"],
+                             results["pair_success.sql"], eps),
         "## Summary per method and pipeline\n\n" + headline_table(results["headline.sql"]),
     ]  # fmt: skip
     return "\n".join(s.rstrip("\n") + "\n" for s in sections)
