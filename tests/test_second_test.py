@@ -235,13 +235,18 @@ def test_results_of_a_method_not_in_second_test_are_an_error(study, tmp_path: Pa
         build_database(tmp_path / "x.duckdb", first.dirs, study["params"], "a", VIEWS, second)
 
 
-def test_report_table_beside_table_one(database: dict) -> None:
-    db = database["db"]
+def _report(db: Path) -> str:
+    """The report's markdown, rendered from the database ``db``."""
     con = open_database(db)
     try:
-        text = render_report(con, SQL, load_paper(PAPER))
+        return render_report(con, SQL, load_paper(PAPER))
     finally:
         con.close()
+
+
+def test_report_table_beside_table_one(database: dict) -> None:
+    db = database["db"]
+    text = _report(db)
     heading = "## Second test set (held out, used for no choice)"
     assert text.index("## Table I:") < text.index(heading) < text.index("## Table II:")
     section = text[text.index(heading) : text.index("## Table II:")]
@@ -277,11 +282,7 @@ def test_report_paired_differences_on_the_second_test_set(database: dict) -> Non
     """The first set's comparisons whose two methods are in second_test.methods, repeated on
     the second set's pairs: each cell is paired_difference of second_test_registration."""
     db = database["db"]
-    con = open_database(db)
-    try:
-        text = render_report(con, SQL, load_paper(PAPER))
-    finally:
-        con.close()
+    text = _report(db)
     heading = "## Paired differences on the second test set"
     section = text[text.index(heading) : text.index("## Summary")]
     rows = {
