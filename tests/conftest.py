@@ -66,3 +66,32 @@ def write_dataset(tmp_path: Path):
         return images, labels
 
     return write
+
+
+@pytest.fixture
+def full_disk(tmp_path: Path):
+    """A real, tiny tmpfs (64 KiB) mounted in ``tmp_path / "disk"``: writes past its size fail
+    with ENOSPC, as on a full disk. Skipped where this process may not mount (not root)."""
+    import subprocess
+
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(disk)], capture_output=True
+    )
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {mounted.stderr.decode().strip()}")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], capture_output=True)
+
+
+def fill_disk(disk: Path, leave: int = 4096) -> Path:
+    """Fill the tmpfs ``disk`` up to ``leave`` free bytes with a file ``filler``."""
+    import os
+
+    stat = os.statvfs(disk)
+    filler = disk / "filler"
+    filler.write_bytes(b"\0" * max(stat.f_bavail * stat.f_frsize - leave, 0))
+    return filler

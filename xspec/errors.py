@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import functools
 import os
 import sys
@@ -17,7 +18,8 @@ class UserError(Exception):
 
 
 def reports_user_errors(main: Callable[..., T]) -> Callable[..., T | int]:
-    """Wrap an entry point so a :class:`UserError` prints ``error: ...`` and returns exit code 2."""
+    """Wrap an entry point so a :class:`UserError`, or a write the disk refused, prints
+    ``error: ...`` and returns exit code 2."""
 
     @functools.wraps(main)
     def wrapper(*args: object, **kwargs: object) -> T | int:
@@ -25,6 +27,14 @@ def reports_user_errors(main: Callable[..., T]) -> Callable[..., T | int]:
             return main(*args, **kwargs)
         except UserError as err:
             print(f"error: {err}", file=sys.stderr)
+            return 2
+        except OSError as err:
+            # A disk that refuses a write (full, over quota, read-only) is the user's to fix:
+            # one line naming the file, as for the writers that say so themselves.
+            if err.errno not in (errno.ENOSPC, errno.EDQUOT, errno.EROFS):
+                raise
+            where = f" {err.filename}" if err.filename else ""
+            print(f"error: cannot write{where}: {os.strerror(err.errno)}", file=sys.stderr)
             return 2
 
     return wrapper
