@@ -92,14 +92,14 @@ def render(root: Path, params_path: str, flight_set: str = "hours") -> Path:
 
 def trained_network(path: str, average: bool = False) -> nn.Module:
     """The network of a weights file, or of this project's own training checkpoint (which
-    :func:`load_model` refuses, as it pickles RNG states: read here with ``weights_only=False``,
-    for a file the pretraining stage wrote). ``average``: the checkpoint's weight average
-    (``train.average_from``) instead of its last weights."""
+    :func:`load_model` refuses, as it is for resuming; read here with ``weights_only=True``, as
+    everywhere). ``average``: the checkpoint's weight average (``train.average_from``) instead
+    of its last weights."""
     if not path.endswith(".ckpt"):
         if average:
             sys.exit(f"{path}: --average needs the training checkpoint (.ckpt)")
         return load_model(path)
-    ckpt = torch.load(path, weights_only=False)
+    ckpt = torch.load(path, weights_only=True)
     if average:
         if ckpt.get("average") is None:
             sys.exit(f"{path}: the run kept no weight average (train.average_from was null)")

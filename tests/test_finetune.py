@@ -113,7 +113,7 @@ def test_zero_epochs_stage_writes_every_output_with_the_initial_weights(
     assert all(torch.equal(weights[k], v) for k, v in init.state_dict().items())
     metrics = (tmp_path / "metrics.json").read_text()
     assert json.loads(metrics)["best"]["epoch"] == 0
-    state = torch.load(tmp_path / "base.ckpt", weights_only=False)["state"]
+    state = torch.load(tmp_path / "base.ckpt", weights_only=True)["state"]
     assert state["finished"] and state["epoch"] == 0
 
     (tmp_path / "base.pt").unlink()

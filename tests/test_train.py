@@ -139,7 +139,7 @@ def test_killed_training_resumes_to_the_same_weights(study_copy: dict, tmp_path:
     while epoch < 2 and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
         if ckpt.is_file():
-            epoch = torch.load(ckpt, weights_only=False)["state"]["epoch"]
+            epoch = torch.load(ckpt, weights_only=True)["state"]["epoch"]
     assert proc.poll() is None, "training finished before it could be killed"
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait()
@@ -241,7 +241,7 @@ def test_early_stopping_after_patience(small_study: dict, tmp_path: Path, monkey
     result = _fit_monitored(model, params, small_study, tmp_path, flat, "val/flat")
     # best at epoch 0 (the network before training), then 2 epochs without progress
     assert result.stopped_early and result.epochs == 2
-    ckpt = torch.load(tmp_path / "c.ckpt", weights_only=False)
+    ckpt = torch.load(tmp_path / "c.ckpt", weights_only=True)
     assert ckpt["state"]["finished"] and ckpt["state"]["epoch"] == 2
     # Equal values keep the latest epoch's weights: the trained network, not the initial one.
     kept = _weights(tmp_path / "best.pt")
@@ -320,7 +320,7 @@ def test_interrupted_run_keeps_no_weights_then_resumes_with_whole_logs(
         loss = _interrupt_after(PretrainLoss(params, "multipoint"), batches + 1)
         _fit_to(params, small_study, killed, loss)
     assert not (killed / "best.pt").exists()  # the run did not finish
-    assert torch.load(killed / "c.ckpt", weights_only=False)["state"]["epoch"] == 1
+    assert torch.load(killed / "c.ckpt", weights_only=True)["state"]["epoch"] == 1
     shutil.rmtree(killed / "live")  # as DVC deletes a stage's outputs before it reruns it
     result = _fit_to(params, small_study, killed)
     assert result.epochs == 3 and result.steps == 3 * batches
@@ -371,7 +371,7 @@ def test_zero_epochs_stage_writes_every_output_with_the_initial_weights(
     trained = _weights(run_dir / "model.pt")
     assert trained.keys() == initial.keys()
     assert all(torch.equal(trained[k], v) for k, v in initial.items())
-    state = torch.load(run_dir / "model.ckpt", weights_only=False)["state"]
+    state = torch.load(run_dir / "model.ckpt", weights_only=True)["state"]
     assert state["finished"] and (state["epoch"], state["step"]) == (0, 0)
     assert [r["epoch"] for r in state["history"]] == [0]
 
@@ -383,7 +383,7 @@ def test_zero_epochs_stage_writes_every_output_with_the_initial_weights(
     assert {p: (run_dir / p).read_text() for p in logs} == logs
     resumed = _weights(run_dir / "model.pt")
     assert all(torch.equal(resumed[k], v) for k, v in initial.items())
-    state = torch.load(run_dir / "model.ckpt", weights_only=False)["state"]
+    state = torch.load(run_dir / "model.ckpt", weights_only=True)["state"]
     assert [r["epoch"] for r in state["history"]] == [0]
 
 
@@ -432,14 +432,14 @@ def test_weight_average_is_the_mean_of_the_steps_and_resumes(
     got = dict(averaged.named_parameters())
     assert all(torch.allclose(got[k], expected[k], atol=1e-6) for k in expected)
     assert any(not torch.allclose(got[k], last.state_dict()[k], atol=1e-4) for k in expected)
-    ckpt = torch.load(tmp_path / "avg/c.ckpt", weights_only=False)
+    ckpt = torch.load(tmp_path / "avg/c.ckpt", weights_only=True)
     assert all(torch.equal(ckpt["model"][k], v) for k, v in last.state_dict().items())
     assert int(ckpt["average"]["n_averaged"]) == 2 * batches
 
     killed = tmp_path / "killed"
     with pytest.raises(_Interrupted):
         _fit_model(plain, train, small_study, killed, _interrupt_after(loss, 2 * batches + 1))
-    partial = torch.load(killed / "c.ckpt", weights_only=False)
+    partial = torch.load(killed / "c.ckpt", weights_only=True)
     assert partial["state"]["epoch"] == 2 and int(partial["average"]["n_averaged"]) == batches
     resumed = _fit_model(plain, train, small_study, killed, loss)
     assert all(torch.equal(v, got[k]) for k, v in resumed.named_parameters())

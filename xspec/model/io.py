@@ -1,13 +1,13 @@
 """Model checkpoints: {"config", "state_dict"} written atomically with ``torch.save``.
 
-:func:`load_model` also reads a training checkpoint {"config", "model", "optimizer", ...}, whose
-"model" is the network's state dict.
+Every file is read with ``weights_only=True``: tensors and plain containers, never code. A
+training checkpoint ({"config", "model", "optimizer", "run", ...}, for resuming) is refused by
+:func:`load_model`, naming the weights file its stage wrote.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
+import io
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -15,6 +15,7 @@ from typing import Any
 import torch
 from torch import nn
 
+from xspec.atomic import atomic_path
 from xspec.errors import UserError
 from xspec.model.network import MultiPoint
 
@@ -32,23 +33,22 @@ def save_weights(path: str | Path, model: nn.Module) -> None:
 
 
 def save_state(path: str | Path, config: Mapping[str, Any], state_dict: Mapping[str, Any]) -> None:
-    """:func:`save_weights` of a network given by its ``config`` and ``state_dict``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """:func:`save_weights` of a network given by its ``config`` and ``state_dict``.
+
+    Raises:
+        WriteError: the file could not be written (one line naming it and the OS reason);
+            nothing partial is left and an earlier file at ``path`` stays.
+    """
     state = {k: v.detach().cpu() for k, v in state_dict.items()}
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save({"config": dict(config), "state_dict": state}, f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    buffer = io.BytesIO()  # serialised first, so a full disk fails in a plain write (OSError)
+    torch.save({"config": dict(config), "state_dict": state}, buffer)
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(buffer.getbuffer())
 
 
 def load_model(path: str | Path, map_location: Any = "cpu") -> nn.Module:
-    """Rebuild the network (MultiPoint or XFeat backbone) saved at ``path`` (weights or
-    training checkpoint), in eval mode.
+    """Rebuild the network (MultiPoint or XFeat backbone) saved at ``path`` (a weights file),
+    in eval mode.
 
     Raises:
         CheckpointError (a ValueError): the file is missing, unreadable or not a checkpoint.
@@ -59,26 +59,16 @@ def load_model(path: str | Path, map_location: Any = "cpu") -> nn.Module:
     try:
         checkpoint = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:
-        if _is_training_checkpoint(path):
-            raise CheckpointError(
-                f"{path} is a training checkpoint (optimiser and RNG states, for resuming); "
-                f"use the weights file its stage wrote (e.g. {path.with_suffix('.pt')})"
-            ) from err
         raise CheckpointError(f"{path} is not a readable torch checkpoint: {err}") from err
+    if isinstance(checkpoint, Mapping) and {"optimizer", "run"} <= checkpoint.keys():
+        raise CheckpointError(
+            f"{path} is a training checkpoint (optimiser and RNG states, for resuming); "
+            f"use the weights file its stage wrote (e.g. {path.with_suffix('.pt')})"
+        )
     model = model_from_checkpoint(checkpoint, name=str(path))
     if isinstance(map_location, (str, torch.device)):
         model = model.to(map_location)
     return model
-
-
-def _is_training_checkpoint(path: Path) -> bool:
-    """Whether ``path`` looks like a checkpoint of ``xspec.training.checkpoint``: it pickles RNG
-    states (numpy's, Python's), which ``weights_only`` loading refuses. Read without unpickling."""
-    try:
-        unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(path)
-    except Exception:
-        return path.suffix == ".ckpt"
-    return any(name.startswith(("numpy.", "builtins.")) for name in unsafe)
 
 
 def model_from_checkpoint(checkpoint: Mapping[str, Any], name: str = "checkpoint") -> nn.Module:

@@ -11,6 +11,7 @@ success rate drives early stopping and picks the weights kept.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor, nn
@@ -24,7 +25,7 @@ from xspec.training.device import Batch
 from xspec.training.early_stopping import Monitor
 from xspec.training.loop import FitResult, Run, fit
 from xspec.training.losses import corner_loss, frobenius_loss, transfer_loss
-from xspec.training.pretrain import DirectLosses, forward_pair, training_pairs
+from xspec.training.pretrain import DirectLosses, forward_pair, input_digests, training_pairs
 from xspec.training.validation import Validation
 
 
@@ -104,6 +105,27 @@ class ValidationRegistration:
         }
 
 
+def finetune_run_config(
+    params: Params, variant: str, init: Path, split: Split, model: nn.Module
+) -> dict[str, Any]:
+    """What defines a fine-tuning run (its checkpoint's fingerprint): every params key the
+    stage reads, the split's keys, and the content of the data and of the initial network
+    ``model`` loaded from ``init``."""
+    spec = params.finetune.variants[variant]
+    return {
+        "stage": f"finetune@{variant}",
+        "init_file": str(init),
+        "augment": spec.augment.apply(params.augment).model_dump(),
+        "loss": params.loss.model_dump(),
+        "finetune": params.finetune.model_dump(exclude={"variants", "train"}),
+        "train": spec.train.apply(params.finetune.train).model_dump(),
+        "variant": spec.model_dump(),
+        "train_keys": split.train.keys,
+        "val_keys": split.val.keys,
+        **input_digests(split, model),
+    }
+
+
 def finetune(
     params: Params,
     variant: str,
@@ -120,18 +142,7 @@ def finetune(
     torch.manual_seed(cfg.seed)
     model = load_model(init).train()
     validation = ValidationRegistration(params)
-    run_config = {
-        "stage": f"finetune@{variant}",
-        "init": str(init),
-        "init_bytes": init.stat().st_size,
-        "augment": augment.model_dump(),
-        "loss": params.loss.model_dump(),
-        "finetune": params.finetune.model_dump(exclude={"variants", "train"}),
-        "train": cfg.model_dump(),
-        "variant": params.finetune.variants[variant].model_dump(),
-        "train_keys": split.train.keys,
-        "val_keys": split.val.keys,
-    }
+    run_config = finetune_run_config(params, variant, init, split, model)
     result = fit(
         model,
         FinetuneLoss(params, variant),

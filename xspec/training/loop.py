@@ -56,8 +56,9 @@ class Run:
     """One training run: what defines it, and the files it writes.
 
     Attributes:
-        config: everything that defines the run (JSON-able); a checkpoint of another run is
-            not resumed.
+        config: everything that defines the run (JSON-able): the params it reads and the
+            digests of its inputs' content (data files, initial weights); a checkpoint of
+            another run is not resumed.
         checkpoint: the resumable checkpoint (a DVC ``persist: true`` out).
         live: the dvclive folder.
         best: where the weights of the best epoch by the validation's monitor go when the run
@@ -114,7 +115,7 @@ def fit(
         model.to(memory_format=torch.channels_last)
     optimizer = adam(model, params.lr, params.keypoint_lr_factor)
     run_id = fingerprint(run.config)
-    resumed = try_resume(run.checkpoint, model, optimizer, run_id)
+    resumed = try_resume(run.checkpoint, model, optimizer, run_id, run.config)
     state = resumed.state if resumed else TrainState()
     kept = resumed.best if resumed else None  # the weights of the best epoch so far
     average = _weight_average(model, params, resumed.average if resumed else None)
@@ -183,7 +184,9 @@ def fit(
         log.epoch(record, step=state.step - 1)
         if ddp.main:
             log.set_step(state.step)
-            save_checkpoint(run.checkpoint, model, optimizer, state, run_id, kept, _state(average))
+            save_checkpoint(
+                run.checkpoint, model, optimizer, state, run_id, kept, _state(average), run.config
+            )
         if stopped and ddp.main:
             print(
                 f"early stop: {validation.monitor.name} did not improve for {params.patience} "
@@ -192,7 +195,9 @@ def fit(
     if not state.finished:  # epochs 0: the untrained network is the result
         state.finished = True
         if ddp.main:
-            save_checkpoint(run.checkpoint, model, optimizer, state, run_id, kept, _state(average))
+            save_checkpoint(
+                run.checkpoint, model, optimizer, state, run_id, kept, _state(average), run.config
+            )
     log.end()
     if average is not None and int(average.n_averaged) > 0:
         model.load_state_dict(average.module.state_dict())

@@ -3,16 +3,19 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import torch
 from torch import Tensor, nn
 
 from xspec.data.dataset import TrainingPairs
 from xspec.data.split import Split, Subset
+from xspec.digest import file_digest
 from xspec.evaluation.metrics import label_recall
 from xspec.model.io import build_model
 from xspec.model.network import MultiPoint, init_detector_prior, logits_to_heatmap
 from xspec.params import AugmentParams, Params
+from xspec.training.checkpoint import state_digest
 from xspec.training.device import Batch
 from xspec.training.interpolation import initial_weights, interpolate_weights
 from xspec.training.loop import FitResult, Run, fit
@@ -132,6 +135,36 @@ def initial_network(params: Params, variant: str) -> nn.Module:
     return model
 
 
+def input_digests(split: Split, model: nn.Module) -> dict[str, Any]:
+    """What a run starts from, by content: the MD5 of every data file its train and validation
+    pairs are read from, and the digest of its initial weights (part of the run's fingerprint,
+    so a checkpoint made from other data or another init is not resumed)."""
+    files = sorted({f for s in (split.train, split.val) for f in (s.images, s.labels) if f})
+    return {"data": {f: file_digest(f) for f in files}, "init": state_digest(model.state_dict())}
+
+
+def pretrain_run_config(
+    params: Params, variant: str, split: Split, model: nn.Module
+) -> dict[str, Any]:
+    """What defines a pretraining run (its checkpoint's fingerprint): every params key the
+    stage reads (``weight_interpolation`` acts after training, on the saved network), the
+    split's keys, and the content of the data and of ``model``'s initial weights."""
+    spec = params.pretrain.variants[variant]
+    multipoint = spec.architecture == "multipoint"
+    return {
+        "stage": f"pretrain@{variant}",
+        "model": params.model.model_dump() if multipoint else spec.architecture,
+        "augment": spec.augment.apply(params.augment).model_dump(),
+        "loss": params.loss.model_dump(),
+        "pretrain": params.pretrain.model_dump(exclude={"variants", "train"}),
+        "train": spec.train.apply(params.pretrain.train).model_dump(),
+        "variant": spec.model_dump(exclude={"weight_interpolation"}),
+        "train_keys": split.train.keys,
+        "val_keys": split.val.keys,
+        **input_digests(split, model),
+    }
+
+
 def pretrain(
     params: Params, variant: str, split: Split, checkpoint: Path, live_dir: Path
 ) -> tuple[nn.Module, FitResult]:
@@ -145,18 +178,7 @@ def pretrain(
     torch.manual_seed(cfg.seed)
     model = initial_network(params, variant)
     initial = initial_weights(model) if spec.weight_interpolation < 1.0 else None
-    architecture = spec.architecture
-    run_config = {
-        "stage": f"pretrain@{variant}",
-        "model": params.model.model_dump() if architecture == "multipoint" else architecture,
-        "augment": augment.model_dump(),
-        "loss": params.loss.model_dump(),
-        "pretrain": params.pretrain.model_dump(exclude={"variants", "train"}),
-        "train": cfg.model_dump(),
-        "variant": spec.model_dump(exclude={"weight_interpolation"}),
-        "train_keys": split.train.keys,
-        "val_keys": split.val.keys,
-    }
+    run_config = pretrain_run_config(params, variant, split, model)
     result = fit(
         model,
         PretrainLoss(params, variant),
