@@ -306,3 +306,96 @@ class TestRejectedBeforeAnyWork:
         second = next(i for i, ln in enumerate(lines) if ln == "  seed: 0" and i >= first) + 1
         msg = self._error(tmp_path, raw, text)
         assert f"duplicate key 'seed' on lines {first} and {second}" in msg, msg
+
+
+class TestStrictAndBounded:
+    """Reliability III: no coercion, every seed, count and size bounded by its consumer, no
+    repeated thresholds, no names that differ only in case."""
+
+    def _error(self, tmp_path: Path, raw: dict, text: str | None = None) -> str:
+        with pytest.raises(ParamsError) as info:
+            load_params(_write(tmp_path, raw, text))
+        return str(info.value)
+
+    @pytest.mark.parametrize(
+        ("keys", "value", "why"),
+        [
+            (("model", "width"), True, "valid number"),
+            (("pretrain", "train", "epochs"), "2", "valid integer"),
+            (("evaluate", "fast_inference"), "off", "valid boolean"),
+            (("split", "val_fraction"), "0.2", "valid number"),
+        ],
+    )
+    def test_wrong_types_are_not_coerced(self, tmp_path, raw, keys, value, why) -> None:
+        section = raw
+        for k in keys[:-1]:
+            section = section[k]
+        section[keys[-1]] = value
+        msg = self._error(tmp_path, raw)
+        assert f"{'.'.join(keys)} = {value!r}" in msg and why in msg, msg
+
+    def test_off_is_a_string_not_false(self, tmp_path: Path, raw: dict) -> None:
+        text = yaml.safe_dump(raw).replace("fast_inference: true", "fast_inference: 'off'")
+        assert "fast_inference: 'off'" in text
+        assert "valid boolean" in self._error(tmp_path, raw, text)
+
+    def test_integers_are_floats_and_lists_are_pairs(self, tmp_path: Path, raw: dict) -> None:
+        raw["model"]["width"] = 1  # an int where a float is wanted, as JSON and DVC write it
+        raw["augment"]["crop"] = [240, 320]  # a YAML list for a (h, w) tuple
+        params = load_params(_write(tmp_path, raw))
+        assert params.model.width == 1.0 and params.augment.crop == (240, 320)
+
+    @pytest.mark.parametrize(
+        "keys",
+        [
+            ("evaluate", "classical", "seed"),
+            ("evaluate", "seed"),
+            ("split", "seed"),
+            ("synthesize", "seed"),
+            ("pretrain", "train", "seed"),
+        ],
+    )
+    def test_seeds_fit_a_c_int(self, tmp_path: Path, raw: dict, keys) -> None:
+        section = raw
+        for k in keys[:-1]:
+            section = section[k]
+        section[keys[-1]] = 4294967296
+        msg = self._error(tmp_path, raw)
+        assert ".".join(keys) in msg and "less than or equal to 2147483647" in msg, msg
+
+    @pytest.mark.parametrize("section", ["classical", "weighted"])
+    def test_ransac_iterations_bounded(self, tmp_path: Path, raw: dict, section: str) -> None:
+        ransac = raw["evaluate"][section]
+        ransac = ransac["ransac"] if section == "weighted" else ransac
+        ransac["max_iters"] = 3000000000
+        assert "max_iters = 3000000000" in self._error(tmp_path, raw)
+
+    def test_repeated_success_threshold(self, tmp_path: Path, raw: dict) -> None:
+        raw["evaluate"]["thresholds"]["success_px"] = [10.0, 10.0, 25.0]
+        msg = self._error(tmp_path, raw)
+        assert "evaluate.thresholds.success_px" in msg and "repeated 10.0" in msg, msg
+
+    @pytest.mark.parametrize("key", ["height", "width"])
+    def test_image_sides_bounded(self, tmp_path: Path, raw: dict, key: str) -> None:
+        raw["synthesize"][key] = 2560000
+        msg = self._error(tmp_path, raw)
+        assert f"synthesize.{key} = 2560000" in msg and "8192" in msg, msg
+
+    @pytest.mark.parametrize("section", ["finetune", "pretrain"])
+    def test_variant_names_differ_in_more_than_case(self, tmp_path, raw, section) -> None:
+        variants = raw[section]["variants"]
+        first = next(iter(variants))
+        variants[first.capitalize()] = copy.deepcopy(variants[first])
+        msg = self._error(tmp_path, raw)
+        assert f"{section}.variants" in msg and "differ only in case" in msg, msg
+
+    def test_method_names_differ_in_more_than_case(self, tmp_path: Path, raw: dict) -> None:
+        methods = raw["evaluate"]["methods"]
+        methods["SIFT"] = copy.deepcopy(methods["sift"])
+        msg = self._error(tmp_path, raw)
+        assert "evaluate.methods" in msg and "'SIFT' and 'sift' differ only in case" in msg, msg
+
+    def test_method_option_not_coerced(self, tmp_path: Path, raw: dict) -> None:
+        raw["evaluate"]["methods"]["xfeat_net"]["options"]["reliability"] = "yes"
+        msg = self._error(tmp_path, raw)
+        assert "xfeat_net" in msg and "reliability" in msg, msg

@@ -3,10 +3,19 @@
 ``load_params(path)`` reads the file, validates it and returns a :class:`Params`; any problem raises
 :class:`ParamsError` with one message naming the file, the offending key path and its value.
 Each stage calls it first, so a bad ``params.yaml`` fails before anything is written.
+
+Validation is strict (pydantic's strict mode, on the file's values as JSON has them): a boolean,
+a quoted number or ``'off'`` is not taken for a number or a boolean; an integer is a float
+where a float is wanted (``1e-05`` is read as a float, YAML 1.2, as DVC writes it). Every seed
+and count is bounded by what its consumer accepts (OpenCV's C ``int``), image sides by what
+fits in memory, and names that differ only in case (``base``, ``Base``) are refused: DuckDB's
+identifiers and some file systems do not tell them apart.
 """
 
 from __future__ import annotations
 
+import json
+import math
 import re
 from collections.abc import Mapping
 from pathlib import Path
@@ -14,6 +23,7 @@ from typing import Annotated, Any, Literal, TypeVar
 
 import yaml
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -27,9 +37,12 @@ from xspec.errors import UserError
 T = TypeVar("T")
 
 Probability = Annotated[float, Field(ge=0.0, le=1.0)]
-PositiveInt = Annotated[int, Field(gt=0)]
-NonNegativeInt = Annotated[int, Field(ge=0)]
-Seed = Annotated[int, Field(ge=0, lt=2**63)]
+C_INT_MAX = 2**31 - 1  # OpenCV takes seeds and iteration counts as a C int
+PositiveInt = Annotated[int, Field(gt=0, le=C_INT_MAX)]
+NonNegativeInt = Annotated[int, Field(ge=0, le=C_INT_MAX)]
+Seed = Annotated[int, Field(ge=0, le=C_INT_MAX)]
+NETWORK_STRIDE = 8  # the learned networks' output stride: their inputs' sides are multiples
+MAX_SIDE = 8192  # the largest image side rendered or read (a 8192 x 8192 pair is ~0.5 GB)
 
 # Where the synthesize stage writes, and so where the graph reads when `data.source: synthetic`.
 SYNTHETIC_DIR = "data/synthetic"
@@ -45,6 +58,25 @@ SYNTHETIC_FILES = {
 
 class ParamsError(UserError):
     """A params file that cannot be used; the message names the file, key path and value."""
+
+
+def _unique(values: list[T]) -> list[T]:
+    """A list without repeats (a repeated threshold would count every pair twice)."""
+    repeated = sorted({str(v) for v in values if values.count(v) > 1})
+    if repeated:
+        raise ValueError(f"repeated {', '.join(repeated)}: each value may appear once")
+    return values
+
+
+def _case_distinct(names: Mapping[str, Any]) -> Mapping[str, Any]:
+    """Names that differ only in case are refused (``base`` and ``Base``): DuckDB's identifiers
+    and case-insensitive file systems would take them for one."""
+    seen: dict[str, str] = {}
+    for name in names:
+        other = seen.setdefault(name.casefold(), name)
+        if other != name:
+            raise ValueError(f"names {other!r} and {name!r} differ only in case")
+    return names
 
 
 class Section(BaseModel):
@@ -96,8 +128,8 @@ class SynthesizeParams(Section):
 
     seed: Seed = 0
     # The renderer needs at least 32x32 pixels (xspec.data.synthetic.render.render_pair).
-    height: Annotated[int, Field(ge=MIN_RENDER)] = 512
-    width: Annotated[int, Field(ge=MIN_RENDER)] = 640
+    height: Annotated[int, Field(ge=MIN_RENDER, le=MAX_SIDE)] = 512
+    width: Annotated[int, Field(ge=MIN_RENDER, le=MAX_SIDE)] = 640
     flights: list[FlightParams]
 
     @model_validator(mode="after")
@@ -406,7 +438,7 @@ class RansacParams(Section):
 
     threshold: Annotated[float, Field(gt=0.0)] = 3.0  # pixels, inlier reprojection error
     confidence: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.999
-    max_iters: PositiveInt = 2000
+    max_iters: Annotated[int, Field(gt=0, le=1_000_000)] = 2000
     seed: Seed = 0
 
 
@@ -464,7 +496,10 @@ class FinetuneParams(Section):
     train: TrainParams
     pipeline: PipelineParams = PipelineParams()
     validation: ValidationParams = ValidationParams()
-    variants: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], FinetuneVariant]
+    variants: Annotated[
+        dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], FinetuneVariant],
+        AfterValidator(_case_distinct),
+    ]
 
     @model_validator(mode="after")
     def _no_average(self) -> FinetuneParams:
@@ -492,7 +527,10 @@ class PretrainParams(Section):
     # Share of cells the untrained detector predicts a keypoint in (its last bias, see
     # xspec.model.network.init_detector_prior); None keeps PyTorch's default initialisation.
     detector_prior: Annotated[float, Field(gt=0.0, lt=1.0)] | None = None
-    variants: dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], PretrainVariant]
+    variants: Annotated[
+        dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], PretrainVariant],
+        AfterValidator(_case_distinct),
+    ]
 
     @model_validator(mode="after")
     def _variant_trains(self) -> PretrainParams:
@@ -516,8 +554,8 @@ class EvaluateMethod(Section):
 
     kind: str
     source: str
-    pipelines: Annotated[list[str], Field(min_length=1)]
-    options: dict[str, float | int | str | None] = {}
+    pipelines: Annotated[list[str], Field(min_length=1), AfterValidator(_unique)]
+    options: dict[str, bool | int | float | str | None] = {}
     rotation_search: bool = False
 
     @model_validator(mode="after")
@@ -528,7 +566,7 @@ class EvaluateMethod(Section):
 
         if self.kind not in METHODS.names():
             raise ValueError(f"kind {self.kind!r}: known methods are {', '.join(METHODS.names())}")
-        METHODS.get(self.kind).validate(self.options)
+        METHODS.get(self.kind).validate(self.options, strict=True)
         for name in self.pipelines:
             if name not in PIPELINES.names():
                 raise ValueError(
@@ -553,12 +591,9 @@ class WeightedEvalParams(Section):
 class EvalThresholds(Section):
     """Every threshold of the metrics, printed in the report."""
 
-    success_px: Annotated[list[Annotated[float, Field(gt=0.0)]], Field(min_length=1)] = [
-        2.0,
-        5.0,
-        10.0,
-        25.0,
-    ]
+    success_px: Annotated[
+        list[Annotated[float, Field(gt=0.0)]], Field(min_length=1), AfterValidator(_unique)
+    ] = [2.0, 5.0, 10.0, 25.0]
     # A correct match (its error in the other image's pixels, each direction) and a ground-truth
     # correspondence (a keypoint with a detection this close in the other image: mAP's recall
     # denominator); one threshold for both, as MultiPoint's evaluation code.
@@ -581,6 +616,7 @@ class EvaluateParams(Section):
     methods: Annotated[
         dict[Annotated[str, Field(pattern=r"^[A-Za-z0-9_]+$")], EvaluateMethod],
         Field(min_length=1),
+        AfterValidator(_case_distinct),
     ]
 
 
@@ -588,7 +624,10 @@ class ReportParams(Section):
     """The report stage's choices that are not metrics (those are ``evaluate.thresholds``)."""
 
     # The methods whose classical-pipeline matches reports/figures/matches.png draws, one row each.
-    match_methods: Annotated[list[str], Field(min_length=1)] = ["sift", "transfer"]
+    match_methods: Annotated[list[str], Field(min_length=1), AfterValidator(_unique)] = [
+        "sift",
+        "transfer",
+    ]
 
 
 def _check_window(key: str, window: int, size: tuple[int, int], images: str) -> None:
@@ -624,6 +663,16 @@ class Params(Section):
         if self.data.source == "synthetic":
             return self.synthesize.height, self.synthesize.width
         return MULTIPOINT_SIZE
+
+    def test_side_multiple(self) -> int:
+        """What every test image side must be a multiple of (checked by the split stage on the
+        files): the networks' stride 8 and the weighted pipeline's window when a method runs a
+        network, 1 otherwise."""
+        from xspec.methods.registry import is_dense  # validation only, as in EvaluateMethod
+
+        if not any(is_dense(m.kind) for m in self.evaluate.methods.values()):
+            return 1
+        return math.lcm(NETWORK_STRIDE, self.evaluate.weighted.window)
 
     @model_validator(mode="after")
     def _sizes_fit(self) -> Params:
@@ -746,9 +795,15 @@ def _key_path(loc: tuple[int | str, ...]) -> str:
     return out
 
 
+_UNION_TAGS = {"bool", "int", "float", "str", "none"}  # the members of a union in an error's loc
+
+
 def _describe(err: ValidationError, path: Path) -> str:
-    first = err.errors()[0]
-    key = _key_path(first["loc"]) or "(top level)"
+    errors = err.errors()
+    # A value that fits no member of a union fails each: name the failure that is not a mere
+    # type mismatch if there is one ("Input should be a finite number" for a NaN).
+    first = next((e for e in errors if not e["type"].endswith("_type")), errors[0])
+    key = _key_path(tuple(p for p in first["loc"] if p not in _UNION_TAGS)) or "(top level)"
     msg = first["msg"].removeprefix("Value error, ")
     if first["type"] == "missing":
         return f"{path}: {key}: required key is missing"
@@ -765,7 +820,15 @@ def validate_params(raw: Any, path: str | Path = "params.yaml") -> Params:
     if not isinstance(raw, dict):
         raise ParamsError(f"{path}: expected a mapping of sections, got {type(raw).__name__}")
     try:
-        return Params.model_validate(raw)
+        # JSON, so that strict mode takes a list for a tuple and an int for a float as JSON
+        # does; NaN and infinities pass into it and are refused (allow_inf_nan=False).
+        text = json.dumps(raw, allow_nan=True)
+    except (TypeError, ValueError) as err:
+        raise ParamsError(
+            f"{path}: a value is not a number, string, list or mapping: {err}"
+        ) from None
+    try:
+        return Params.model_validate_json(text, strict=True)
     except ValidationError as err:
         raise ParamsError(_describe(err, path)) from None
 

@@ -47,10 +47,11 @@ class Entry(Generic[T]):
     settings: type[BaseModel]
     traits: dict[str, Any] = field(default_factory=dict)
 
-    def validate(self, options: dict[str, Any]) -> BaseModel:
-        """``options`` as this entry's settings; ValueError with pydantic's message."""
+    def validate(self, options: dict[str, Any], strict: bool = False) -> BaseModel:
+        """``options`` as this entry's settings; ValueError with pydantic's message.
+        ``strict``: no coercion (a string is not taken for a number or a boolean)."""
         try:
-            return self.settings.model_validate(options)
+            return self.settings.model_validate(options, strict=strict)
         except ValidationError as err:
             details = "; ".join(
                 f"{'.'.join(str(p) for p in e['loc']) or '(options)'}: {e['msg']}"
