@@ -22,7 +22,7 @@ def main(argv: list[str] | None = None) -> int:
     from xspec.data.split import build_split, write_split
     from xspec.report.dataset_figure import plot_example_pairs
 
-    split = build_split(params.data, params.split)
+    split = build_split(params.data, params.split, params.augment.crop, params.test_side_multiple())
     write_split(split, args.out)
     print(
         f"{len(split.train.keys)} train, {len(split.val.keys)} val, "

@@ -101,3 +101,40 @@ class TestBuildSplit:
         train = write_dataset("train", 4)
         with pytest.raises(DatasetError, match="same file"):
             build_split(_data(train, train), SplitParams())
+
+    @pytest.mark.parametrize("how", ["hardlink", "symlink", "copy"])
+    def test_train_file_linked_or_copied_as_test_file(self, write_dataset, tmp_path, how) -> None:
+        import os
+        import shutil
+
+        train = write_dataset("train", 4)
+        test = tmp_path / "held_out.hdf5"
+        {"hardlink": os.link, "symlink": os.symlink, "copy": shutil.copyfile}[how](train[0], test)
+        with pytest.raises(DatasetError, match="held_out.hdf5.*same file .or the same content"):
+            build_split(_data(train, (test, train[1])), SplitParams())
+
+    def test_one_training_pair_is_named(self, write_dataset) -> None:
+        data = _data(write_dataset("train", 1), write_dataset("test", 2, seed=1))
+        with pytest.raises(DatasetError, match=r"train\.hdf5: holds 1 training pair.*at least 2"):
+            build_split(data, SplitParams())
+
+    def test_test_images_the_networks_cannot_take(self, write_dataset) -> None:
+        train = write_dataset("train", 4, shape=(16, 24))
+        test = write_dataset("test", 2, shape=(250, 318), seed=1)
+        with pytest.raises(
+            DatasetError, match=r"test\.hdf5: group 'test_000' is 250 x 318; .* multiples of 8"
+        ):
+            build_split(_data(train, test), SplitParams(), test_multiple=8)
+        assert build_split(_data(train, test), SplitParams(), test_multiple=1).test.keys
+
+    def test_training_images_smaller_than_the_crop(self, write_dataset) -> None:
+        data = _data(write_dataset("train", 4, shape=(16, 24)), write_dataset("test", 2))
+        with pytest.raises(DatasetError, match=r"'train_000' is 16 x 24; .* at least 16 x 32"):
+            build_split(data, SplitParams(), crop=(16, 32))
+
+    def test_study_params_require_multiples_of_8(self) -> None:
+        from xspec.params import load_params
+
+        from .conftest import ROOT
+
+        assert load_params(ROOT / "params.yaml").test_side_multiple() == 8
