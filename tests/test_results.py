@@ -600,3 +600,21 @@ class TestMultiPointMap:
         rows = score("sift", [pair], EvalThresholds(correct_px=5.0, repeatability_px=1.0))
         assert (rows.features[0]["n_gt_source"], rows.features[0]["n_gt_target"]) == (2, 2)
         assert all(m["correct"] and m["correct_source"] for m in rows.matches)
+
+
+def test_full_disk_names_the_database_not_a_csv(study: Study, full_disk: Path) -> None:
+    """A real full disk (tmpfs): one error naming the database and the OS reason; no file
+    left beside the earlier database, which stays as it was."""
+    from xspec.atomic import WriteError
+
+    from .conftest import fill_disk
+
+    db = full_disk / "results.duckdb"
+    db.write_bytes(b"earlier")
+    fill_disk(full_disk)
+    with pytest.raises(WriteError) as err:
+        build_database(db, study.dirs, study.params, "a", VIEWS)
+    assert str(err.value) == f"cannot write {db}: No space left on device"
+    assert "CSV" not in str(err.value)
+    assert sorted(p.name for p in full_disk.iterdir()) == ["filler", "results.duckdb"]
+    assert db.read_bytes() == b"earlier"

@@ -62,7 +62,6 @@ from __future__ import annotations
 import csv
 import hashlib
 import json
-import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -71,6 +70,7 @@ from typing import Any
 
 import duckdb
 
+from xspec.atomic import WriteError, atomic_path, is_write_refused, refused_reason
 from xspec.errors import UserError
 from xspec.methods.learned import DEFAULT_THRESHOLD
 from xspec.params import Params
@@ -239,6 +239,8 @@ def _load_csv(
     except duckdb.ConstraintException as err:
         raise ResultsError(f"{path}: duplicate or missing key values: {err}") from err
     except duckdb.Error as err:
+        if is_write_refused(err):  # the database's disk, not the CSV: build_database says so
+            raise
         raise ResultsError(f"{path}: malformed CSV: {err}") from err
     finally:
         con.execute("DROP TABLE IF EXISTS staged")
@@ -340,25 +342,25 @@ def build_database(
     if not views.is_file():
         raise ResultsError(f"{views}: the views' SQL file is missing")
     views_sql = views.read_text()
-    db_path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = db_path.with_name(f".{db_path.name}.tmp")
-    for stale in (tmp, tmp.with_name(tmp.name + ".wal")):
-        stale.unlink(missing_ok=True)
-    try:
-        con = duckdb.connect(str(tmp))
+    with atomic_path(db_path) as tmp:
+        tmp.unlink()  # DuckDB creates its own file
         try:
-            counts = _fill(con, result_dirs, params, git_rev, not_run)
-            counts |= _fill_second_test(con, second_test_dirs, params, second_not_run)
+            con = duckdb.connect(str(tmp))
             try:
-                con.execute(views_sql)
-            except duckdb.Error as err:
-                raise ResultsError(f"{views}: {err}") from err
-        finally:
-            con.close()
-        os.replace(tmp, db_path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+                counts = _fill(con, result_dirs, params, git_rev, not_run)
+                counts |= _fill_second_test(con, second_test_dirs, params, second_not_run)
+                try:
+                    con.execute(views_sql)
+                except duckdb.Error as err:
+                    if is_write_refused(err):
+                        raise
+                    raise ResultsError(f"{views}: {err}") from err
+            finally:
+                con.close()
+        except duckdb.Error as err:
+            if is_write_refused(err):
+                raise WriteError(f"cannot write {db_path}: {refused_reason(err)}") from err
+            raise
     return counts
 
 

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from xspec.atomic import atomic_path, write_text
 from xspec.evaluation.feature_metrics import (
     correct_matches,
     correspondences,
@@ -145,7 +146,7 @@ def score(method: str, predictions: Iterable[PairPrediction], thresholds: EvalTh
 
 
 def _write_csv(path: Path, columns: list[str], rows: list[dict]) -> None:
-    with path.open("w", newline="") as f:
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
         writer = csv.DictWriter(f, columns)
         writer.writeheader()
         writer.writerows(rows)
@@ -159,7 +160,7 @@ def write_rows(rows: Rows, out_dir: str | Path, not_run: str = "") -> None:
     _write_csv(out_dir / "registration.csv", REGISTRATION_COLUMNS, rows.registration)
     _write_csv(out_dir / "features.csv", FEATURE_COLUMNS, rows.features)
     _write_csv(out_dir / "matches.csv", MATCH_COLUMNS, rows.matches)
-    (out_dir / STATUS).write_text(json.dumps({"not_run": not_run or None}) + "\n")
+    write_text(out_dir / STATUS, json.dumps({"not_run": not_run or None}) + "\n")
 
 
 def score_file(predictions: str | Path, thresholds: EvalThresholds, out_dir: str | Path) -> Rows:

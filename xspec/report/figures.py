@@ -15,6 +15,7 @@ import duckdb  # noqa: E402
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from xspec.atomic import atomic_path  # noqa: E402
 from xspec.evaluation.results import query  # noqa: E402
 
 # The cross-spectral learned methods: learned, evaluated on more than one pipeline.
@@ -35,11 +36,17 @@ LINEAR_MAX_PX = 25.0
 
 
 def save(fig: plt.Figure, path: str | Path, dpi: int = 100) -> Path:
-    """Write a figure as PNG (parent folders are created) and close it."""
+    """Write a figure as PNG atomically (parent folders are created) and close it.
+
+    Raises:
+        WriteError: the disk refused it (one line naming the file; nothing partial left).
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=dpi, bbox_inches="tight", pad_inches=0.1)
-    plt.close(fig)
+    try:
+        with atomic_path(path, suffix=".png") as tmp:
+            fig.savefig(tmp, dpi=dpi, bbox_inches="tight", pad_inches=0.1, format="png")
+    finally:
+        plt.close(fig)
     return path
 
 

@@ -25,6 +25,7 @@ from typing import Any
 import duckdb
 import yaml
 
+from xspec.atomic import write_text
 from xspec.evaluation.results import QueryResult, ResultsError, query
 from xspec.report.formats import markdown_table
 from xspec.report.intervals import LEVEL, Interval, clopper_pearson, paired_difference
@@ -509,6 +510,5 @@ def write_report(
         (Path(tables_path), text),
         (Path(metrics_path), json.dumps(metrics, indent=1, sort_keys=False) + "\n"),
     ):
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(content)
+        write_text(path, content)
     return metrics
