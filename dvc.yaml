@@ -29,6 +29,7 @@ stages:
       - xspec/data/__init__.py
       - xspec/data/hdf5.py
       - xspec/data/split.py
+      - xspec/digest.py
       - xspec/errors.py
       - xspec/params.py
       - xspec/report/__init__.py
@@ -55,12 +56,14 @@ stages:
       deps:
         - stages/pretrain.py
         - xspec/__init__.py
+        - xspec/atomic.py
         - xspec/data/__init__.py
         - xspec/data/augment.py
         - xspec/data/dataset.py
         - xspec/data/hdf5.py
         - xspec/data/homography.py
         - xspec/data/split.py
+        - xspec/digest.py
         - xspec/errors.py
         - xspec/evaluation/__init__.py
         - xspec/evaluation/metrics.py
@@ -112,6 +115,7 @@ stages:
     deps:
       - stages/xfeat_packaged.py
       - xspec/__init__.py
+      - xspec/atomic.py
       - xspec/errors.py
       - xspec/model/__init__.py
       - xspec/model/io.py
@@ -131,12 +135,14 @@ stages:
       deps:
         - stages/finetune.py
         - xspec/__init__.py
+        - xspec/atomic.py
         - xspec/data/__init__.py
         - xspec/data/augment.py
         - xspec/data/dataset.py
         - xspec/data/hdf5.py
         - xspec/data/homography.py
         - xspec/data/split.py
+        - xspec/digest.py
         - xspec/errors.py
         - xspec/evaluation/__init__.py
         - xspec/evaluation/metrics.py
@@ -190,6 +196,7 @@ stages:
     deps:
       - stages/predict_settings.py
       - xspec/__init__.py
+      - xspec/atomic.py
       - xspec/errors.py
       - xspec/evaluation/__init__.py
       - xspec/evaluation/metrics.py
@@ -227,10 +234,12 @@ stages:
       deps:
         - stages/predict.py
         - xspec/__init__.py
+        - xspec/atomic.py
         - xspec/data/__init__.py
         - xspec/data/hdf5.py
         - xspec/data/homography.py
         - xspec/data/split.py
+        - xspec/digest.py
         - xspec/errors.py
         - xspec/evaluation/__init__.py
         - xspec/evaluation/metrics.py
@@ -265,10 +274,12 @@ stages:
     deps:
       - stages/score.py
       - xspec/__init__.py
+      - xspec/atomic.py
       - xspec/data/__init__.py
       - xspec/data/hdf5.py
       - xspec/data/homography.py
       - xspec/data/split.py
+      - xspec/digest.py
       - xspec/errors.py
       - xspec/evaluation
       - xspec/geometry.py
@@ -307,12 +318,14 @@ stages:
     deps:
       - stages/second_test.py
       - xspec/__init__.py
+      - xspec/atomic.py
       - xspec/data/__init__.py
       - xspec/data/generate.py
       - xspec/data/hdf5.py
       - xspec/data/homography.py
       - xspec/data/split.py
       - xspec/data/synthetic
+      - xspec/digest.py
       - xspec/errors.py
       - xspec/evaluation/__init__.py
       - xspec/evaluation/metrics.py
@@ -357,10 +370,12 @@ stages:
     deps:
       - stages/score.py
       - xspec/__init__.py
+      - xspec/atomic.py
       - xspec/data/__init__.py
       - xspec/data/hdf5.py
       - xspec/data/homography.py
       - xspec/data/split.py
+      - xspec/digest.py
       - xspec/errors.py
       - xspec/evaluation
       - xspec/geometry.py
@@ -401,10 +416,12 @@ stages:
     deps:
       - stages/report.py
       - xspec/__init__.py
+      - xspec/atomic.py
       - xspec/data/__init__.py
       - xspec/data/hdf5.py
       - xspec/data/homography.py
       - xspec/data/split.py
+      - xspec/digest.py
       - xspec/errors.py
       - xspec/evaluation/__init__.py
       - xspec/evaluation/metrics.py

@@ -90,7 +90,7 @@ def test_repro_pretrains_both_networks(project: Path, variant: str) -> None:
     metrics = json.loads((project / f"dvclive/pretrain/{variant}/metrics.json").read_text())
     assert metrics["epoch"] == params["pretrain"]["train"]["epochs"]
     assert {"total", "detector", "descriptor", "label_recall"} <= set(metrics["val"])
-    ckpt = torch.load(project / f"models/pretrain/{variant}.ckpt", weights_only=False)
+    ckpt = torch.load(project / f"models/pretrain/{variant}.ckpt", weights_only=True)
     assert ckpt["state"]["finished"]
 
 
@@ -357,3 +357,24 @@ def test_exp_run_threshold_rescores_without_networks(project: Path) -> None:
     ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
     assert ran == {"score", "second_test_score", "report"}
     assert correct() <= before
+
+
+def test_changed_data_seed_retrains_every_network(project: Path, tmp_path: Path) -> None:
+    """`synthesize.seed` changed in a finished study: `dvc repro` re-renders the data and
+    retrains every network from scratch (no finished checkpoint is taken up, although the
+    persisted checkpoints of the old run are still there), so every network changes."""
+    study = tmp_path / "study"
+    shutil.copytree(project, study, symlinks=True)
+    trained = sorted((study / "models").glob("*/*.pt"))
+    assert trained and all(p.with_suffix(".ckpt").is_file() for p in trained)
+    before = {p: p.read_bytes() for p in trained}
+    raw = yaml.safe_load((study / "params.yaml").read_text())
+    raw["synthesize"]["seed"] += 4
+    (study / "params.yaml").write_text(yaml.safe_dump(raw, sort_keys=False))
+    out = _run(["dvc", "repro", "finetune"], study)
+    ran = {line.split("'")[1] for line in out.splitlines() if line.startswith("Running stage")}
+    assert {f"pretrain@{v}" for v in raw["pretrain"]["variants"]} <= ran, out
+    assert {f"finetune@{v}" for v in raw["finetune"]["variants"]} <= ran, out
+    assert "resuming" not in out, out
+    assert out.count("starting afresh") == len(trained), out
+    assert [p for p in trained if p.read_bytes() == before[p]] == [], "unchanged networks"
