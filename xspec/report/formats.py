@@ -9,6 +9,8 @@ import math
 from collections.abc import Sequence
 from typing import Any
 
+from xspec.errors import UserError
+
 FORMATS = ("table", "csv", "json")
 
 
@@ -70,7 +72,19 @@ def _jsonable(value: Any) -> Any:
 
 
 def json_text(columns: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
-    """A JSON array of row objects; non-finite floats become null (strict JSON)."""
+    """A JSON array of row objects; non-finite floats become null (strict JSON).
+
+    Raises:
+        UserError: two columns have the same name (an object would keep only the last).
+    """
+    seen: set[str] = set()
+    for name in columns:
+        if name in seen:
+            raise UserError(
+                f"column {name!r} appears twice; JSON rows need unique names: give one an alias "
+                f"(... AS {name}_2)"
+            )
+        seen.add(name)
     records = [dict(zip(columns, (_jsonable(v) for v in r), strict=True)) for r in rows]
     return json.dumps(records, indent=1, allow_nan=False) + "\n"
 
