@@ -12,7 +12,9 @@ import duckdb
 import pytest
 import yaml
 
+from xspec.atomic import WriteError
 from xspec.cli import main
+from xspec.errors import UserError
 from xspec.evaluation.results import open_database, query
 from xspec.experiments import DB, collect, flatten, parse_exp_show, with_intervals
 
@@ -302,7 +304,7 @@ def test_sweep_commands_queue_a_grid_with_the_checkpoints(tmp_path: Path) -> Non
     from xspec.errors import UserError
     from xspec.experiments import sweep_commands
 
-    (tmp_path / "params.yaml").write_text(yaml.safe_dump(_params(1.0)))
+    shutil.copy2(ROOT / "tests/params.tiny.yaml", tmp_path / "params.yaml")  # a valid file
     for ckpt in ("models/pretrain/multipoint_w.ckpt", "models/finetune/transfer.ckpt"):
         (tmp_path / ckpt).parent.mkdir(parents=True, exist_ok=True)
         (tmp_path / ckpt).write_bytes(b"x")
@@ -324,3 +326,180 @@ def test_sweep_commands_queue_a_grid_with_the_checkpoints(tmp_path: Path) -> Non
                           ("transfer", {})):  # fmt: skip
         with pytest.raises(UserError):
             sweep_commands(tmp_path, variant, grid)
+
+
+# The malicious params key of the review: it closed the CREATE TABLE and wrote p.txt.
+EVIL_KEY = """z" BIGINT); COPY (SELECT 'x') TO 'p.txt'; CREATE TABLE t2 ("a"""
+
+
+def test_params_key_is_quoted_not_run(sweep, tmp_path: Path, monkeypatch) -> None:
+    root, found, _ = sweep
+    monkeypatch.chdir(tmp_path)  # where DuckDB would write the relative p.txt
+    found[0].params[EVIL_KEY] = 7
+    out = tmp_path / "experiments.duckdb"
+    collect(root, out, experiments=found)
+    assert not list(tmp_path.rglob("p.txt")) and not list(root.rglob("p.txt"))
+    assert _rows(out, "SELECT count(*) FROM information_schema.tables WHERE table_name = 't2'") == [
+        (0,)
+    ]
+    quoted = '"' + EVIL_KEY.replace('"', '""') + '"'
+    assert _rows(out, f"SELECT {quoted} FROM experiments WHERE experiment = 'workspace'") == [(7,)]
+
+
+def test_collect_connection_is_sandboxed(sweep, tmp_path: Path, monkeypatch) -> None:
+    """SQL run while collecting (here the project's views file) reaches no file."""
+    root, found, _ = sweep
+    monkeypatch.chdir(tmp_path)
+    views = root / "reports/sql/views.sql"
+    views.write_text(views.read_text() + f"\nCOPY (SELECT 'x') TO '{tmp_path}/p.txt';\n")
+    out = tmp_path / "experiments.duckdb"
+    with pytest.raises(UserError, match=r"views\.sql: Permission Error"):
+        collect(root, out, experiments=found)
+    assert not (tmp_path / "p.txt").exists() and not out.exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(
+        ["repo", "workspace.duckdb", "half.duckdb", "double.duckdb", "older.duckdb"]
+    )  # nothing partial: no .tmp, .wal or .lock
+
+
+def test_keys_differing_only_in_case_are_one_error(
+    sweep, tmp_path: Path, monkeypatch, capsys
+) -> None:
+    root, found, _ = sweep
+    base = {"init": "multipoint_w", "loss": {"descriptor": 1.0}}
+    found[1].params["finetune"]["variants"].update({"base": base, "Base": base})
+    out = tmp_path / "experiments.duckdb"
+    pair = r"'finetune.variants.base.init' and params key 'finetune.variants.Base.init'"
+    with pytest.raises(UserError, match=pair + " differ only in case"):
+        collect(root, out, experiments=found)
+    assert not out.exists()
+    monkeypatch.setattr("xspec.experiments.list_experiments", lambda *_a, **_k: found)
+    assert main(["experiments", "collect", "--repo", str(root), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: experiment exp-half: params key") and err.count("\n") == 1
+    found[1].params["finetune"]["variants"].pop("Base")
+    found[1].params["STATE"] = 1  # a params key named as a column of experiments
+    with pytest.raises(UserError, match=r"'STATE' and the column 'state' differ only in case"):
+        collect(root, out, experiments=found)
+    found[1].params[""] = found[1].params.pop("STATE")  # DuckDB has no empty name
+    with pytest.raises(UserError, match=r"params key '' cannot be a column name"):
+        collect(root, out, experiments=found)
+
+
+_COLLECT = """import pickle, sys
+from xspec.experiments import collect
+collect(sys.argv[1], sys.argv[2], experiments=pickle.loads(open(sys.argv[3], 'rb').read()))
+"""
+
+
+def test_concurrent_collects_take_turns(sweep, tmp_path: Path) -> None:
+    """Three real processes collect into one file at once: each waits for the lock."""
+    import pickle
+    import sys
+
+    root, found, _ = sweep
+    (tmp_path / "found.pickle").write_bytes(pickle.dumps(found))
+    out = tmp_path / "out" / "experiments.duckdb"
+    args = [sys.executable, "-c", _COLLECT, str(root), str(out), str(tmp_path / "found.pickle")]
+    procs = [subprocess.Popen(args, stderr=subprocess.PIPE, text=True) for _ in range(3)]
+    errs = [p.communicate(timeout=300)[1] for p in procs]
+    assert [p.returncode for p in procs] == [0, 0, 0], errs
+    assert not any("Traceback" in e for e in errs), errs
+    assert sorted(p.name for p in out.parent.iterdir()) == ["experiments.duckdb"]
+    collect(root, tmp_path / "alone.duckdb", experiments=found)
+    for table in ("experiments", "registration", "method_success"):
+        assert _rows(out, f"SELECT * FROM {table}") == _rows(
+            tmp_path / "alone.duckdb", f"SELECT * FROM {table}"
+        )
+
+
+def test_collect_held_by_another_is_one_error_naming_its_pid(
+    sweep, tmp_path: Path, monkeypatch, capsys
+) -> None:
+    import fcntl
+    import os
+
+    root, found, _ = sweep
+    out = tmp_path / "experiments.duckdb"
+    fd = os.open(tmp_path / ".experiments.duckdb.lock", os.O_RDWR | os.O_CREAT)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        os.write(fd, b"4242\n")
+        with pytest.raises(UserError, match="is being written by another collect"):
+            collect(root, out, experiments=found, wait=0.3)
+        monkeypatch.setattr("xspec.experiments.list_experiments", lambda *_a, **_k: found)
+        code = main(["experiments", "collect", "--repo", str(root), "--out", str(out),
+                     "--wait", "0.3"])  # fmt: skip
+        err = capsys.readouterr().err
+        assert code == 2 and err.splitlines()[-1] == (
+            f"error: {out} is being written by another collect (pid 4242); still after 0.3 s, "
+            "so try again when it ends"
+        )
+        assert "note: waiting for the collect (pid 4242)" in err and not out.exists()
+    finally:
+        os.close(fd)
+    collect(root, out, experiments=found, wait=0.3)  # released: it goes ahead
+    assert out.is_file()
+
+
+def test_collect_on_a_full_disk_is_one_error_and_keeps_the_earlier_file(
+    sweep, full_disk: Path, monkeypatch, capsys
+) -> None:
+    root, found, _ = sweep
+    out = full_disk / "experiments.duckdb"
+    out.write_bytes(b"the earlier database")
+    with pytest.raises(WriteError, match=f"^cannot write {out}: No space left on device$"):
+        collect(root, out, experiments=found)
+    assert out.read_bytes() == b"the earlier database"
+    assert sorted(p.name for p in full_disk.iterdir()) == ["experiments.duckdb"]
+    monkeypatch.setattr("xspec.experiments.list_experiments", lambda *_a, **_k: found)
+    assert main(["experiments", "collect", "--repo", str(root), "--out", str(out)]) == 2
+    assert capsys.readouterr().err == f"error: cannot write {out}: No space left on device\n"
+    assert sorted(p.name for p in full_disk.iterdir()) == ["experiments.duckdb"]
+
+
+def _tiny_sweep_repo(root: Path) -> Path:
+    shutil.copy2(ROOT / "tests/params.tiny.yaml", root / "params.yaml")
+    _git(root, "init", "-q")
+    return root
+
+
+@pytest.fixture
+def dvc_runs(monkeypatch) -> list[list[str]]:
+    """The DVC commands run (none is: each fails the test); git runs as it is."""
+    ran: list[list[str]] = []
+    real_run = subprocess.run
+
+    def run(cmd, *args, **kwargs):
+        if "dvc" in cmd:
+            ran.append(cmd)
+            raise AssertionError(f"ran {cmd}")
+        return real_run(cmd, *args, **kwargs)
+
+    monkeypatch.setattr(subprocess, "run", run)
+    return ran
+
+
+@pytest.mark.parametrize("values", ["inf,1e999", "0.5,1e999", "1_0", ".nan", "nan", "1,", "-0.1"])
+def test_sweep_values_checked_before_anything_is_queued(
+    tmp_path: Path, capsys, dvc_runs: list, values: str
+) -> None:
+    """inf, 1e999 (inf to YAML and DVC) and 1_0 (a string to them) used to be queued and run."""
+    root = _tiny_sweep_repo(tmp_path)
+    code = main(["experiments", "sweep", "transfer", f"transfer={values}", "--run", "--repo",
+                 str(root)])  # fmt: skip
+    err = capsys.readouterr().err
+    bad = next(v for v in values.split(",") if v not in ("0.5", "1"))
+    assert code == 2 and dvc_runs == [] and err.count("\n") == 1, err
+    assert err.startswith(f"error: {TRANSFER} = {bad!r}: give finite numbers >= 0"), err
+
+
+def test_sweep_checks_the_params_file_of_each_point(tmp_path: Path, capsys, dvc_runs) -> None:
+    root = _tiny_sweep_repo(tmp_path)
+    text = (root / "params.yaml").read_text()
+    (root / "params.yaml").write_text(
+        text.replace("transfer: {init: multipoint_w,", "transfer: {init: nope,")
+    )
+    code = main(["experiments", "sweep", "transfer", "transfer=0.5,2", "--repo", str(root)])
+    err = capsys.readouterr().err
+    assert code == 2 and dvc_runs == [] and err.count("\n") == 1
+    assert err.startswith("error: sweep point transfer=0.5: ") and "init = 'nope'" in err

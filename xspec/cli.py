@@ -42,16 +42,21 @@ def _register(args: argparse.Namespace) -> int:
 def _export(args: argparse.Namespace) -> int:
     import importlib.util
 
-    from xspec.errors import check_output_file
-    from xspec.model.export import check_onnx, export_model
+    from xspec.errors import UserError, check_output_file
+    from xspec.model.export import check_onnx, check_opset, export_model
     from xspec.model.io import load_model
 
+    check_opset(args.opset, "--opset")
     check_output_file(args.onnx, "--onnx")
     model = load_model(args.checkpoint)
     path = export_model(model, args.onnx, opset=args.opset)
     print(f"wrote {path}")
     if importlib.util.find_spec("onnxruntime") is not None:
-        diff = check_onnx(model, path, sizes=((1, 64, 96), (2, 120, 160)))
+        try:
+            diff = check_onnx(model, path, sizes=((1, 64, 96), (2, 120, 160)))
+        except UserError as err:  # e.g. an opset newer than the installed onnxruntime runs
+            print(f"warning: not compared with torch: {err}", file=sys.stderr)
+            return 0
         print(
             "onnxruntime vs torch, max |diff|: "
             + ", ".join(f"{k} {v:.2e}" for k, v in diff.items())
@@ -63,9 +68,11 @@ def _query(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from xspec.errors import UserError
-    from xspec.evaluation.results import open_database, query
+    from xspec.evaluation.results import open_database
+    from xspec.query import QueryInterrupted, parse_max_rows, parse_timeout, run_query
     from xspec.report.formats import render
 
+    timeout, max_rows = parse_timeout(args.timeout), parse_max_rows(args.max_rows)
     if args.file is not None:
         if args.sql is not None:
             raise UserError("give the SQL either as an argument or with --file, not both")
@@ -78,17 +85,22 @@ def _query(args: argparse.Namespace) -> int:
         raise UserError("no SQL given (an argument, or --file PATH)")
     con = open_database(args.db)
     try:
-        result = query(con, sql)
+        result, cut = run_query(con, sql, timeout, max_rows)
+    except QueryInterrupted as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 130  # as a shell reports a command stopped by SIGINT
     finally:
         con.close()
     sys.stdout.write(render(result.columns, result.rows, args.format))
+    if cut:
+        print(f"note: output cut at {max_rows} rows (--max-rows)", file=sys.stderr)
     return 0
 
 
 def _experiments_collect(args: argparse.Namespace) -> int:
     from xspec.experiments import collect
 
-    summary = collect(args.repo, args.out, all_commits=args.all_commits)
+    summary = collect(args.repo, args.out, all_commits=args.all_commits, wait=args.wait)
     loaded = sum(ok for _, ok, _ in summary)
     print(f"{args.out}: {loaded} of {len(summary)} experiments loaded (workspace included)")
     for name, ok, reason in summary:
@@ -163,10 +175,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="register a thermal image onto a visible one (prints and writes the homography)",
         description="Estimate the homography thermal -> visible with a checkpoint or a baseline, "
         "using the evaluation's pipeline settings; writes homography.json, overlay.png and "
-        "matches.png.",
+        "matches.png (all of them, or none if one cannot be written; a failed estimate writes "
+        "no overlay). Each image may have at most 64 megapixels.",
     )
-    register.add_argument("thermal", help="thermal image file (the source)")
-    register.add_argument("visible", help="visible image file (the target)")
+    register.add_argument("thermal", help="thermal image file (the source, <= 64 megapixels)")
+    register.add_argument("visible", help="visible image file (the target, <= 64 megapixels)")
     register.add_argument(
         "--method",
         required=True,
@@ -194,7 +207,13 @@ def build_parser() -> argparse.ArgumentParser:
     export = sub.add_parser("export", help="export a checkpoint's network to ONNX")
     export.add_argument("checkpoint", help="a .pt checkpoint written by xspec")
     export.add_argument("--onnx", required=True, help="the ONNX file to write")
-    export.add_argument("--opset", type=int, default=None, help="ONNX opset (default: torch's)")
+    export.add_argument(
+        "--opset",
+        type=int,
+        default=None,
+        help="ONNX opset, from 18 (torch's exporter's own) to the newest the installed onnx "
+        "package knows (default: torch's, 20 in torch 2.13)",
+    )
     export.set_defaults(func=_export)
 
     query = sub.add_parser(
@@ -206,6 +225,14 @@ def build_parser() -> argparse.ArgumentParser:
     query.add_argument("--file", "-f", help="read the query from this file instead")
     query.add_argument("--db", default="reports/results.duckdb", help="the DuckDB file")
     query.add_argument("--format", choices=("table", "csv", "json"), default="table")
+    query.add_argument(
+        "--timeout", default="300", metavar="SECONDS",
+        help="stop the query after this long (default 300; 0: no limit); Ctrl-C stops it too",
+    )  # fmt: skip
+    query.add_argument(
+        "--max-rows", default="10000", metavar="N",
+        help="print at most N rows, with a note when there are more (default 10000; 0: all)",
+    )  # fmt: skip
     query.set_defaults(func=_query)
 
     experiments = sub.add_parser(
@@ -223,6 +250,10 @@ def build_parser() -> argparse.ArgumentParser:
     exp_collect.add_argument(
         "--all-commits", action="store_true", help="experiments of every commit, not only HEAD's"
     )
+    exp_collect.add_argument(
+        "--wait", type=float, default=300.0, metavar="SECONDS",
+        help="how long to wait for another collect writing the same --out (default 300)",
+    )  # fmt: skip
     exp_collect.set_defaults(func=_experiments_collect)
     exp_sweep = exp_sub.add_parser(
         "sweep",

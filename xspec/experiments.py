@@ -46,18 +46,31 @@ The database (tables, one row per ...):
   stored as tables (``experiment`` first; ``eps`` from each experiment's own run).
 
 Collecting twice gives the same content (rows in a fixed order, nothing time-dependent added);
-the file is written to a temporary name and moved into place.
+the file is written to a temporary name and moved into place (:func:`xspec.atomic.atomic_path`:
+a full disk leaves the earlier file as it was, and nothing partial). One collect at a time
+writes a given file: the others wait for its lock (``.<name>.lock`` beside it).
+
+The experiments' params and databases are data, not code: every SQL name built from them goes
+through :func:`quote_ident`, and the connection that builds the database is sandboxed as a
+reader's is (:data:`xspec.evaluation.results.SANDBOX`), reaching no file but the scratch folder
+that holds the database being copied.
 """
 
 from __future__ import annotations
 
+import contextlib
+import copy
+import fcntl
 import hashlib
+import itertools
 import json
+import math
 import os
 import subprocess
 import sys
 import tempfile
-from collections.abc import Mapping, Sequence
+import time
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -66,8 +79,10 @@ from typing import Any
 import duckdb
 import yaml
 
+from xspec.atomic import WriteError, atomic_path, is_write_refused, refused_reason, write_error
 from xspec.errors import UserError
-from xspec.evaluation.results import SCHEMA, SECOND_TEST
+from xspec.evaluation.results import SANDBOX, SCHEMA, SECOND_TEST
+from xspec.params import read_yaml, validate_params
 
 DB = "reports/results.duckdb"
 LOCK = "dvc.lock"
@@ -84,6 +99,10 @@ VIEWS_SQL = "reports/sql/views.sql"
 # the two success views).
 VIEWS = ("method_features", "method_success", "second_test_success", "ablation")
 SCRATCH = "per_experiment"  # the schema VIEWS_SQL runs in while the database is built
+# The experiments table's own columns, before one column per params key.
+EXPERIMENT_COLUMNS = ("experiment", "rev", "baseline", "baseline_name", "created", "state",
+                      "loaded", "reason", "lacking", "changed")  # fmt: skip
+LOCK_WAIT = 300.0  # seconds a collect waits for another one writing the same file
 
 
 class ExperimentsError(UserError):
@@ -297,20 +316,130 @@ def _results_of(root: Path, exp: Experiment) -> tuple[bytes | None, str | None]:
     return blob, None
 
 
+def quote_ident(name: str) -> str:
+    """``name`` as one SQL identifier, whatever it holds (double quotes doubled): the one way
+    this module puts a name that comes from data (a params key, a database name) in SQL."""
+    return '"' + name.replace('"', '""') + '"'
+
+
+def _quote_string(value: str) -> str:
+    """``value`` as one SQL string literal (single quotes doubled)."""
+    return "'" + value.replace("'", "''") + "'"
+
+
+def check_params_keys(
+    keys: Sequence[str], flat: Sequence[Mapping[str, Any]], names: Sequence[str]
+) -> None:
+    """Each params key can be its own column of ``experiments``: not empty, no NUL, and no two
+    keys (nor a key and one of :data:`EXPERIMENT_COLUMNS`) that differ only in case, as DuckDB
+    compares column names (e.g. variants ``base`` and ``Base``).
+
+    Raises:
+        ExperimentsError: naming both keys and an experiment that has the second.
+    """
+    taken = {c.lower(): c for c in EXPERIMENT_COLUMNS}
+    for key in keys:
+        where = next(n for n, f in zip(names, flat, strict=True) if key in f)
+        if not key.strip() or "\x00" in key:
+            raise ExperimentsError(
+                f"experiment {where}: params key {key!r} cannot be a column name (blank, or "
+                "holds a NUL)"
+            )
+        other = taken.setdefault(key.lower(), key)
+        if other != key:
+            what = "the column" if other in EXPERIMENT_COLUMNS else "params key"
+            raise ExperimentsError(
+                f"experiment {where}: params key {key!r} and {what} {other!r} differ only in "
+                "case, and DuckDB's column names do not: rename one (e.g. the variant)"
+            )
+
+
+def _connect(path: Path, scratch: Path) -> duckdb.DuckDBPyConnection:
+    """A connection creating the database ``path``, sandboxed (:data:`SANDBOX`): it reaches no
+    file but ``path`` and those in the folder ``scratch`` (the experiment's database to copy,
+    and DuckDB's spill files)."""
+    con = duckdb.connect(str(path))
+    try:
+        con.execute(f"SET temp_directory = {_quote_string(str(scratch / 'spill'))}")
+        con.execute("SET allowed_directories = ?", [[f"{scratch}/"]])
+        for key, value in SANDBOX.items():  # lock_configuration last: nothing changes after it
+            con.execute(f"SET {key} = ?", [value])
+    except BaseException:
+        con.close()
+        raise
+    return con
+
+
+def _lock_holder(fd: int) -> str:
+    with contextlib.suppress(OSError, ValueError):
+        return str(int(os.pread(fd, 32, 0).decode().strip()))
+    return "unknown"
+
+
+@contextlib.contextmanager
+def _write_lock(out: Path, wait: float) -> Iterator[None]:
+    """Hold the lock on writing ``out`` (``flock`` of ``.<name>.lock`` beside it, holding the
+    holder's pid), waiting up to ``wait`` seconds for another collect to release it.
+
+    Raises:
+        ExperimentsError: another collect still holds it after ``wait`` seconds (names its pid).
+        WriteError: the lock file cannot be created.
+    """
+    lock = out.with_name(f".{out.name}.lock")
+    deadline, noted = time.monotonic() + wait, False
+    while True:
+        try:
+            fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as err:
+            raise write_error(lock, err) from err
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _lock_holder(fd)
+            os.close(fd)
+            if not time.monotonic() < deadline:  # (a NaN wait waits not at all)
+                raise ExperimentsError(
+                    f"{out} is being written by another collect (pid {holder}); still after "
+                    f"{wait:g} s, so try again when it ends"
+                ) from None
+            if not noted:
+                print(f"note: waiting for the collect (pid {holder}) writing {out}",
+                      file=sys.stderr)  # fmt: skip
+                noted = True
+            time.sleep(0.1)
+            continue
+        try:  # the holder before us removed the file: ours is a stale one, lock the new one
+            same = os.path.samestat(os.fstat(fd), os.stat(lock))
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+    try:
+        with contextlib.suppress(OSError):  # the pid only informs the waiters
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        yield
+    finally:
+        with contextlib.suppress(OSError):
+            lock.unlink()  # before the release, so that no one locks the file once removed
+        os.close(fd)
+
+
 def _create_tables(con: duckdb.DuckDBPyConnection, params_columns: Mapping[str, str]) -> None:
     """Empty tables: the results tables' columns (from ``SCHEMA``) with experiment and rev."""
     own = con.execute("SELECT current_database()").fetchone()[0]
     con.execute("ATTACH ':memory:' AS template")
     con.execute("USE template")
     con.execute(SCHEMA)
-    con.execute(f'USE "{own}"')
+    con.execute(f"USE {quote_ident(own)}")
     for table in TABLES:
         con.execute(
             f"CREATE TABLE {table} AS SELECT ''::VARCHAR AS experiment, ''::VARCHAR AS rev, * "
             f"FROM template.{table} LIMIT 0"
         )
     con.execute("DETACH template")
-    extra = "".join(f', "{k}" {t}' for k, t in params_columns.items())
+    extra = "".join(f", {quote_ident(k)} {t}" for k, t in params_columns.items())
     con.execute(
         "CREATE TABLE experiments (experiment VARCHAR PRIMARY KEY, rev VARCHAR, baseline VARCHAR,"
         " baseline_name VARCHAR, created TIMESTAMP, state VARCHAR, loaded BOOLEAN,"
@@ -346,11 +475,17 @@ def _load(
     """Copy one experiment's rows; returns (why they could not be read or '', the columns, or
     the optional tables, its older database lacks (NULL or empty here), or '')."""
     path = tmp / "experiment.duckdb"
-    path.write_bytes(blob)
     try:
-        con.execute(f"ATTACH '{path}' AS src (READ_ONLY)")
+        path.write_bytes(blob)
+    except OSError as err:
+        path.unlink(missing_ok=True)
+        raise write_error(path, err) from err
+    try:
+        con.execute(f"ATTACH {_quote_string(str(path))} AS src (READ_ONLY)")
     except duckdb.Error as err:
         path.unlink()
+        if is_write_refused(err):
+            raise
         return f"{DB} of {rev[:7]} is not a readable DuckDB database: {err}", ""
     own = con.execute("SELECT current_database()").fetchone()[0]
     lacking, present = [], []
@@ -371,7 +506,10 @@ def _load(
         con.execute("COMMIT")
         return "", ", ".join(lacking)
     except duckdb.Error as err:
-        con.execute("ROLLBACK")
+        with contextlib.suppress(duckdb.TransactionException):  # a failed COMMIT rolled back
+            con.execute("ROLLBACK")
+        if is_write_refused(err):
+            raise
         return f"{DB} of {rev[:7]} does not have the results tables' columns: {err}", ""
     finally:
         con.execute("DETACH src")
@@ -390,20 +528,22 @@ def _create_views(
     """
     own = con.execute("SELECT current_database()").fetchone()[0]
     con.execute(f"CREATE SCHEMA {SCRATCH}")
-    con.execute(f'USE "{own}".{SCRATCH}')
+    con.execute(f"USE {quote_ident(own)}.{SCRATCH}")
     con.execute(SCHEMA)
     con.execute("CREATE TABLE current (experiment VARCHAR)")
     for table in TABLES:
         con.execute(f"DROP TABLE {table}")
         con.execute(
             f"CREATE VIEW {table} AS SELECT * EXCLUDE (experiment, rev) FROM "
-            f'"{own}".main.{table} WHERE experiment = (SELECT experiment FROM current)'
+            f"{quote_ident(own)}.main.{table} WHERE experiment = (SELECT experiment FROM current)"
         )
     try:
         con.execute(views_sql)
     except duckdb.Error as err:
+        if is_write_refused(err):
+            raise
         raise ExperimentsError(f"{views}: {err}") from err
-    con.execute(f'USE "{own}".main')
+    con.execute(f"USE {quote_ident(own)}.main")
     for view in VIEWS:
         con.execute(
             f"CREATE TABLE {view} AS SELECT ''::VARCHAR AS experiment, * FROM {SCRATCH}.{view} "
@@ -420,12 +560,72 @@ def _create_views(
     con.execute(f"DROP SCHEMA {SCRATCH} CASCADE")
 
 
+def _write(
+    path: Path,
+    scratch: Path,
+    root: Path,
+    found: Sequence[Experiment],
+    names: Sequence[str],
+    flat: Sequence[Mapping[str, Any]],
+    columns: Mapping[str, str],
+    views_sql: str,
+    views: Path,
+) -> list[tuple[str, bool, str | None]]:
+    """Create the experiments database at ``path`` (the body of :func:`collect`)."""
+    summary, param_rows = [], []
+    con = _connect(path, scratch)
+    try:
+        _create_tables(con, columns)
+        for name, exp, params in zip(names, found, flat, strict=True):
+            blob, reason = _results_of(root, exp)
+            lacking = ""
+            if blob is not None:
+                reason, lacking = _load(con, name, exp.rev, blob, scratch)
+                reason = reason or None
+            created = exp.created
+            if created is None and reason is None:
+                created = con.execute(
+                    "SELECT max(created) FROM runs WHERE experiment = ?", [name]
+                ).fetchone()[0]
+            values = [_cell(params.get(k), t) for k, t in columns.items()]
+            con.execute(
+                "INSERT INTO experiments VALUES "
+                f"({', '.join(['?'] * (len(EXPERIMENT_COLUMNS) + len(columns)))})",
+                [
+                    name, exp.rev, exp.baseline, exp.baseline_name, created, exp.state,
+                    reason is None, reason, lacking, _changed(exp.params, exp.baseline_params),
+                    *values,
+                ],
+            )  # fmt: skip
+            for k in columns:
+                if k in params:
+                    v = params[k]
+                    number = isinstance(v, (int, float)) and not isinstance(v, bool)
+                    param_rows.append(
+                        {"experiment": name, "key": k, "value": json.dumps(v, sort_keys=True),
+                         "number": float(v) if number else None}
+                    )  # fmt: skip
+            summary.append((name, reason is None, reason))
+        if param_rows:  # one statement: executemany is slow in DuckDB
+            con.execute(
+                "INSERT INTO params SELECT unnest(p, recursive := true) FROM (SELECT "
+                "?::STRUCT(experiment VARCHAR, key VARCHAR, value VARCHAR, number DOUBLE)[]"
+                " AS p)",
+                [param_rows],
+            )
+        _create_views(con, views_sql, views, [s[0] for s in summary if s[1]])
+    finally:
+        con.close()
+    return summary
+
+
 def collect(
     root: str | Path,
     out: str | Path = "reports/experiments.duckdb",
     experiments: Sequence[Experiment] | None = None,
     all_commits: bool = False,
     views: str | Path = VIEWS_SQL,
+    wait: float = LOCK_WAIT,
 ) -> list[tuple[str, bool, str | None]]:
     """Write the experiments database (module docstring) of the DVC project at ``root``.
 
@@ -436,12 +636,17 @@ def collect(
         all_commits: list the experiments of every commit, not only HEAD's.
         views: the SQL file of the views, as the report stage reads it, relative to ``root``
             unless absolute.
+        wait: seconds to wait for another collect writing ``out`` to finish.
 
     Returns:
         (experiment, loaded, reason) of every experiment, in the database's order.
 
     Raises:
-        ExperimentsError: DVC or git failed, or the views' file is missing or fails.
+        ExperimentsError: DVC or git failed, the views' file is missing or fails, a params key
+            cannot be a column (:func:`check_params_keys`), or another collect still writes
+            ``out`` after ``wait`` seconds.
+        WriteError: ``out`` could not be written (the disk full, ...); it is as it was, and
+            nothing partial is left beside it.
     """
     root = Path(root)
     out = Path(out) if Path(out).is_absolute() else root / out
@@ -453,66 +658,58 @@ def collect(
     names = _unique_names(found)
     flat = [flatten(e.params) for e in found]
     keys = sorted({k for f in flat for k in f})
+    check_params_keys(keys, flat, names)
     columns = {k: _column_type([f.get(k) for f in flat]) for k in keys}
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_db = out.with_name(f".{out.name}.tmp")
-    for stale in (tmp_db, tmp_db.with_name(tmp_db.name + ".wal")):
-        stale.unlink(missing_ok=True)
-    summary, param_rows = [], []
     try:
-        con = duckdb.connect(str(tmp_db))
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise write_error(out, err) from err
+    with _write_lock(out, wait), tempfile.TemporaryDirectory() as scratch:
         try:
-            _create_tables(con, columns)
-            with tempfile.TemporaryDirectory() as scratch:
-                for name, exp, params in zip(names, found, flat, strict=True):
-                    blob, reason = _results_of(root, exp)
-                    lacking = ""
-                    if blob is not None:
-                        reason, lacking = _load(con, name, exp.rev, blob, Path(scratch))
-                        reason = reason or None
-                    created = exp.created
-                    if created is None and reason is None:
-                        created = con.execute(
-                            "SELECT max(created) FROM runs WHERE experiment = ?", [name]
-                        ).fetchone()[0]
-                    values = [_cell(params.get(k), t) for k, t in columns.items()]
-                    con.execute(
-                        f"INSERT INTO experiments VALUES ({', '.join(['?'] * (10 + len(keys)))})",
-                        [
-                            name, exp.rev, exp.baseline, exp.baseline_name, created, exp.state,
-                            reason is None, reason, lacking,
-                            _changed(exp.params, exp.baseline_params),
-                            *values,
-                        ],
-                    )  # fmt: skip
-                    for k in keys:
-                        if k in params:
-                            v = params[k]
-                            number = isinstance(v, (int, float)) and not isinstance(v, bool)
-                            param_rows.append(
-                                {"experiment": name, "key": k,
-                                 "value": json.dumps(v, sort_keys=True),
-                                 "number": float(v) if number else None}
-                            )  # fmt: skip
-                    summary.append((name, reason is None, reason))
-            if param_rows:  # one statement: executemany is slow in DuckDB
-                con.execute(
-                    "INSERT INTO params SELECT unnest(p, recursive := true) FROM (SELECT "
-                    "?::STRUCT(experiment VARCHAR, key VARCHAR, value VARCHAR, number DOUBLE)[]"
-                    " AS p)",
-                    [param_rows],
-                )
-            _create_views(con, views_sql, views, [s[0] for s in summary if s[1]])
-        finally:
-            con.close()
-        os.replace(tmp_db, out)
-    except BaseException:
-        tmp_db.unlink(missing_ok=True)
-        raise
+            with atomic_path(out) as tmp_db:
+                tmp_db.unlink()  # DuckDB creates its own file
+                args = (root, found, names, flat, columns, views_sql, views)
+                summary = _write(tmp_db, Path(scratch).resolve(), *args)
+        except duckdb.Error as err:
+            if is_write_refused(err):
+                raise WriteError(f"cannot write {out}: {refused_reason(err)}") from err
+            raise
     return summary
 
 
 LOSS_WEIGHTS = ("transfer", "corner", "frobenius", "descriptor", "detector")
+
+
+def _sweep_value(key: str, text: str) -> float:
+    """One value of a sweep: a finite number >= 0 (as YAML 1.2 and DVC read it: no ``_``);
+    UserError naming the key and the value otherwise."""
+    try:
+        value = float(text) if "_" not in text else math.nan
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value >= 0.0):
+        raise UserError(f"{key} = {text!r}: give finite numbers >= 0, separated by commas")
+    return value
+
+
+def _check_grid(
+    params: Mapping[str, Any], variant: str, axes: Mapping[str, Sequence[float]], path: Path
+) -> None:
+    """Validate the params file each point of the grid would give (:func:`validate_params`).
+
+    Raises:
+        UserError: the first point whose params file is not valid, and why.
+    """
+    for point in itertools.product(*axes.values()):
+        trial = copy.deepcopy(dict(params))
+        variants = trial["finetune"]["variants"]
+        spec = variants[variant] = dict(variants[variant] or {})
+        spec["loss"] = {**(spec.get("loss") or {}), **dict(zip(axes, point, strict=True))}
+        try:
+            validate_params(trial, path)
+        except UserError as err:
+            where = ", ".join(f"{w}={v:g}" for w, v in zip(axes, point, strict=True))
+            raise UserError(f"sweep point {where}: {err}") from None
 
 
 def sweep_commands(
@@ -542,30 +739,28 @@ def sweep_commands(
         jobs: experiments run at a time.
 
     Raises:
-        UserError: an unknown variant or weight, a value that is not a number >= 0.
+        UserError: an unknown variant or weight, a value that is not a finite number >= 0, or
+            a point of the grid whose params file would not be valid (:mod:`xspec.params`):
+            all checked before anything is queued.
     """
     root = Path(root)
-    try:
-        params = yaml.safe_load((root / "params.yaml").read_text()) or {}
-    except (OSError, yaml.YAMLError) as err:
-        raise UserError(f"{root / 'params.yaml'}: cannot read it: {err}") from err
-    variants = (params.get("finetune") or {}).get("variants") or {}
+    params = read_yaml(root / "params.yaml")  # as load_params reads it, and DVC (YAML 1.2)
+    variants = ((params if isinstance(params, dict) else {}).get("finetune") or {}).get(
+        "variants"
+    ) or {}  # fmt: skip
     if variant not in variants:
         raise UserError(f"no finetune.variants.{variant} (variants: {', '.join(variants)})")
     if not grid:
         raise UserError(f"no weight to sweep; give WEIGHT=v1,v2 with WEIGHT of {LOSS_WEIGHTS}")
-    overrides = []
+    overrides, axes = [], {}
     for weight, values in grid.items():
         if weight not in LOSS_WEIGHTS:
             raise UserError(f"{weight}: not a loss weight; one of {', '.join(LOSS_WEIGHTS)}")
+        key = f"finetune.variants.{variant}.loss.{weight}"
         items = [v.strip() for v in values.split(",")]
-        try:
-            bad = [v for v in items if not float(v) >= 0.0]
-        except ValueError:
-            bad = items
-        if bad or not items:
-            raise UserError(f"{weight}={values}: give numbers >= 0, separated by commas")
-        overrides += ["-S", f"finetune.variants.{variant}.loss.{weight}={','.join(items)}"]
+        axes[weight] = [_sweep_value(key, v) for v in items]
+        overrides += ["-S", f"{key}={','.join(items)}"]
+    _check_grid(params, variant, axes, root / "params.yaml")
     copies = sorted(p.relative_to(root).as_posix() for p in root.glob("models/*/*.ckpt"))
     for folder in sorted({str(Path(c).parent) for c in copies}):
         if not _git(root, "ls-files", "--", folder).stdout.strip():
