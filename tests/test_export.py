@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 import torch
 
 from xspec.cli import main
+from xspec.model.export import MIN_OPSET, opset_range, written_opset
 from xspec.model.io import load_model, save_weights
 from xspec.model.network import MultiPoint, logits_to_heatmap
 
@@ -75,7 +77,7 @@ def test_missing_checkpoint_is_a_user_error(tmp_path: Path, capsys) -> None:
     [
         ("{tmp}", "is a folder"),
         ("{tmp}/no/such/dir/m.onnx", "the folder {tmp}/no/such/dir does not exist"),
-        ("/proc/xspec_m.onnx", "cannot write the ONNX file"),
+        ("/proc/xspec_m.onnx", "cannot write /proc/xspec_m.onnx"),
     ],
 )
 def test_bad_onnx_path_is_one_error_and_creates_nothing(
@@ -88,3 +90,90 @@ def test_bad_onnx_path_is_one_error_and_creates_nothing(
     err = capsys.readouterr().err
     assert err.startswith("error: ") and message.format(tmp=tmp_path) in err, err
     assert sorted(tmp_path.rglob("*")) == before  # no folder made
+
+
+def _export(capsys, checkpoint: Path, onnx_path: Path, *args: str) -> tuple[int, str]:
+    code = main(["export", str(checkpoint), "--onnx", str(onnx_path), *args])
+    return code, capsys.readouterr().err
+
+
+@pytest.mark.parametrize("opset", ["1", "17", "newest+1", "99999", "-5"])
+def test_opset_out_of_range_is_refused_before_any_work(
+    exported, tmp_path: Path, capsys, monkeypatch, opset: str
+) -> None:
+    """It used to print the converter's traceback, write opset 18 and exit 0."""
+    low, high = opset_range()
+    opset = str(high + 1) if opset == "newest+1" else opset
+
+    def no_export(*args: object, **kwargs: object) -> None:
+        raise AssertionError("exported")
+
+    monkeypatch.setattr(torch.onnx, "export", no_export)
+    code, err = _export(capsys, exported[0], tmp_path / "m.onnx", "--opset", opset)
+    assert (code, err) == (2, f"error: --opset {opset}: the installed exporter writes opsets "
+                              f"{low} to {high}\n")  # fmt: skip
+    assert not any(tmp_path.iterdir())
+
+
+def test_the_opset_asked_is_the_one_written(exported, tmp_path: Path, capsys) -> None:
+    path = tmp_path / "m.onnx"
+    code, err = _export(capsys, exported[0], path, "--opset", "20")
+    assert code == 0, err
+    assert written_opset(path) == 20
+    low, high = opset_range()
+    assert low <= written_opset(exported[1]) <= high  # torch's default (20 in torch 2.13)
+    with pytest.raises(SystemExit):
+        main(["export", "--help"])
+    assert f"from {MIN_OPSET}" in capsys.readouterr().out
+
+
+def test_a_model_of_another_opset_is_not_kept(exported, tmp_path: Path, capsys, monkeypatch):
+    """Below 18 torch's conversion fails and it keeps 18 (refused beforehand since MIN_OPSET is
+    18; let 17 through to see the written model checked)."""
+    monkeypatch.setattr("xspec.model.export.MIN_OPSET", 17)
+    path = tmp_path / "m.onnx"
+    path.write_bytes(b"earlier")
+    code, err = _export(capsys, exported[0], path, "--opset", "17")
+    assert code == 2
+    assert err.splitlines()[-1] == "error: opset 17 was asked but the exporter wrote opset 18"
+    assert path.read_bytes() == b"earlier" and [p.name for p in tmp_path.iterdir()] == ["m.onnx"]
+
+
+def test_full_disk_leaves_nothing_and_the_earlier_model(exported, full_disk: Path, capsys):
+    """A real 64 KiB tmpfs (the model takes about 100 KB): it used to leave a truncated .onnx."""
+    path = full_disk / "m.onnx"
+    path.write_bytes(b"earlier")
+    code, err = _export(capsys, exported[0], path)
+    assert (code, err) == (2, f"error: cannot write {path}: No space left on device\n")
+    assert path.read_bytes() == b"earlier" and [p.name for p in full_disk.iterdir()] == ["m.onnx"]
+
+
+@pytest.fixture
+def external_data(monkeypatch) -> None:
+    """The exporter's external-data layout (``<name>.data`` beside the model), which it picks
+    by itself only for models over 2 GB."""
+    save = functools.partialmethod(torch.onnx.ONNXProgram.save, external_data=True)
+    monkeypatch.setattr(torch.onnx.ONNXProgram, "save", save)
+
+
+def test_external_data_is_written_beside_and_removed_when_unused(
+    exported, tmp_path: Path, capsys, monkeypatch, external_data
+) -> None:
+    path, data = tmp_path / "m.onnx", tmp_path / "m.onnx.data"
+    code, err = _export(capsys, exported[0], path)
+    assert code == 0, err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["m.onnx", "m.onnx.data"]
+    ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])  # finds its data
+    monkeypatch.undo()  # the next export keeps its weights inside the model
+    assert _export(capsys, exported[0], path)[0] == 0
+    assert not data.exists() and [p.name for p in tmp_path.iterdir()] == ["m.onnx"]
+
+
+def test_full_disk_with_external_data(exported, full_disk: Path, capsys, external_data) -> None:
+    path, data = full_disk / "m.onnx", full_disk / "m.onnx.data"
+    path.write_bytes(b"earlier")
+    data.write_bytes(b"earlier data")
+    code, err = _export(capsys, exported[0], path)
+    assert (code, err) == (2, f"error: cannot write {path}: No space left on device\n")
+    assert path.read_bytes() == b"earlier" and data.read_bytes() == b"earlier data"
+    assert sorted(p.name for p in full_disk.iterdir()) == ["m.onnx", "m.onnx.data"]

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import struct
+import zlib
 from pathlib import Path
 
 import cv2
@@ -13,7 +15,7 @@ import torch
 from xspec.cli import main
 from xspec.errors import UserError
 from xspec.geometry import mean_corner_error
-from xspec.register import crop_to_cells, implausibility, read_image
+from xspec.register import MAX_PIXELS, OUTPUTS, crop_to_cells, implausibility, read_image
 
 from .conftest import ROOT
 
@@ -260,3 +262,93 @@ class TestBadInputs:
         assert str(gone) in err
         err = self._fails(capsys, *visible_pair, "--method", "magic", "--out", tmp_path)
         assert "'magic'" in err and "sift" in err
+
+
+def _blank_png(path: Path, height: int, width: int) -> Path:
+    """A 1-bit all-black PNG written by hand: 30000x30000 pixels take 0.1 MB and under a second."""
+    row, block = b"\x00" + bytes((width + 7) // 8), 1000  # filter byte "none", then the bits
+    packer = zlib.compressobj(9)
+    rows = [packer.compress(row * block) for _ in range(height // block)]
+    idat = b"".join(rows) + packer.compress(row * (height % block)) + packer.flush()
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        crc = zlib.crc32(kind + data)
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", crc)
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 1, 0, 0, 0, 0)  # 1-bit grey
+    head = b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr)
+    path.write_bytes(head + chunk(b"IDAT", idat) + chunk(b"IEND", b""))
+    return path
+
+
+class TestImageSizeLimit:
+    """Images over MAX_PIXELS are refused from their header: a 30000x30000 PNG of 0.1 MB used to
+    be decoded (0.9 GB, then 3.6 GB as float32) and end in a MemoryError traceback."""
+
+    def test_huge_png_is_refused_before_decoding(
+        self, visible_pair, tmp_path: Path, capsys, monkeypatch
+    ) -> None:
+        huge = _blank_png(tmp_path / "huge.png", 30000, 30000)
+        assert huge.stat().st_size < 2**20
+
+        def no_decoding(*args: object) -> None:
+            raise AssertionError("the huge image was decoded")
+
+        monkeypatch.setattr(cv2, "imdecode", no_decoding)
+        code, _, err = _run(capsys, huge, visible_pair[1], "--method", "sift", "--params",
+                            PARAMS, "--out", tmp_path / "out")  # fmt: skip
+        assert code == 2 and err.startswith("error: ") and err.count("\n") == 1, err
+        assert f"{huge}: image of 30000x30000 pixels (900 megapixels) is too large" in err
+        assert "at most 64 megapixels" in err
+        assert not (tmp_path / "out").exists()
+
+    def test_a_format_pillow_does_not_read_is_checked_once_decoded(
+        self, tmp_path: Path, monkeypatch
+    ) -> None:
+        hdr = _write(tmp_path / "t.hdr", np.zeros((20, 30, 3), np.float32))  # Radiance HDR
+        monkeypatch.setattr("xspec.register.MAX_PIXELS", 500)
+        with pytest.raises(UserError, match="t.hdr: image of 20x30 pixels"):
+            read_image(hdr)
+
+    def test_the_limit_is_in_the_help(self, capsys) -> None:
+        with pytest.raises(SystemExit):
+            main(["register", "--help"])
+        assert f"at most {MAX_PIXELS // 10**6} megapixels" in " ".join(
+            capsys.readouterr().out.split()
+        )
+
+
+def test_failed_run_leaves_no_earlier_overlay(visible_pair, tmp_path: Path, capsys) -> None:
+    """Every output in --out is the last run's: a failed estimate removes the earlier overlay
+    (it used to stay beside a homography.json saying "ok": false)."""
+    out = tmp_path / "out"
+    assert _run(capsys, *visible_pair, "--method", "sift", "--params", PARAMS, "--out", out)[0] == 0
+    assert (out / "overlay.png").is_file()
+    blank = [_write(tmp_path / f"{n}.png", np.zeros((64, 64), np.uint8)) for n in "tv"]
+    code, _, err = _run(capsys, *blank, "--method", "sift", "--params", PARAMS, "--out", out)
+    assert code == 2 and "failed" in err
+    assert json.loads((out / "homography.json").read_text())["ok"] is False
+    assert cv2.imread(str(out / "matches.png")).shape == (64, 128, 3)  # this run's figure
+    assert sorted(p.name for p in out.iterdir()) == ["homography.json", "matches.png"]
+
+
+@pytest.mark.parametrize("earlier_run", [True, False])
+def test_full_disk_is_one_error_and_keeps_the_earlier_outputs(
+    visible_pair, full_disk: Path, capsys, earlier_run: bool
+) -> None:
+    """A real 64 KiB tmpfs: the figures do not fit (homography.json does). It used to be an
+    OSError traceback and a new homography.json ("ok": true) beside a truncated matches.png.
+    Without an earlier run, the --out folder made for this one is removed."""
+    out = full_disk / "out"
+    earlier = {name: f"earlier {name}".encode() for name in OUTPUTS} if earlier_run else {}
+    if earlier_run:
+        out.mkdir()
+        for name, data in earlier.items():
+            (out / name).write_bytes(data)
+    code, _, err = _run(capsys, *visible_pair, "--method", "sift", "--params", PARAMS,
+                        "--out", out)  # fmt: skip
+    assert code == 2 and err.count("\n") == 1, err
+    assert err.startswith(f"error: cannot write {out}/") and "No space left on device" in err
+    if earlier_run:
+        assert {p.name: p.read_bytes() for p in out.iterdir()} == earlier
+    assert [p.name for p in full_disk.iterdir()] == (["out"] if earlier_run else [])

@@ -1,7 +1,7 @@
 """Register a thermal image onto a visible one with a trained checkpoint or a baseline.
 
-The library side of ``xspec register``: read two image files of any size, run a feature method and
-one of the evaluation's registration pipelines on them (the evaluation's one registration path,
+The library side of ``xspec register``: read two image files (up to ``MAX_PIXELS``), run a feature
+method and one of the evaluation's registration pipelines on them (the evaluation's one path,
 :func:`xspec.evaluation.predict.register_pair`, with its settings: source = thermal, target =
 visible), and write the homography, an overlay and a match figure.
 
@@ -9,10 +9,12 @@ Conventions:
 
 - The homography maps thermal pixels to visible pixels: ``[x_v, y_v, 1] ~ H [x_t, y_t, 1]``, with
   integer coordinates at pixel centres (OpenCV's convention), as ``h_est`` in the evaluation rows.
-- Images are read by :func:`read_image`: 8-bit files are scaled by 1/255; 16-bit (or other
-  integer) files, such as radiometric thermal frames, are normalised between their 1st and 99th
-  percentiles as in the dataset; float files are used as they are when they lie in [0, 1] and are
-  percentile-normalised otherwise; colour is converted to grey.
+- Images are read by :func:`read_image`, at most ``MAX_PIXELS`` pixels each (checked from the
+  file's header before decoding, where Pillow knows the format, and again after): 8-bit files
+  are scaled by 1/255; 16-bit (or other integer) files, such as radiometric thermal frames, are
+  normalised between their 1st and 99th percentiles as in the dataset; float files are used as
+  they are when they lie in [0, 1] and are percentile-normalised otherwise; colour is converted
+  to grey.
 - Learned checkpoints need both sides to be multiples of 8: their images are cropped to the largest
   multiple of 8 by dropping at most 7 rows at the bottom and 7 columns at the right, which leaves
   pixel coordinates, and so the homography, unchanged. Every method needs at least
@@ -26,6 +28,7 @@ Conventions:
 
 from __future__ import annotations
 
+import contextlib
 import json
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -34,6 +37,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from xspec.atomic import atomic_path, write_error
 from xspec.errors import UserError, check_output_dir
 from xspec.evaluation.predict import register_pair
 from xspec.geometry import image_corners_np
@@ -49,6 +53,7 @@ from xspec.registration.interface import (
     pipeline_settings,
 )
 
+MAX_PIXELS = 64_000_000  # per image (64 megapixels): a 30000x30000 PNG of 1 MB decodes to 3.6 GB
 MIN_SIZE = 16  # the network's coarsest level (1/8) needs 2 cells for its reflection padding
 UNIT_SLACK = 1e-5  # float images within this of [0, 1] are taken as [0, 1] and clipped
 MAX_AREA_RATIO = 1000.0  # a plausible estimate changes the thermal image's area by less
@@ -93,22 +98,64 @@ def to_unit_grey(image: np.ndarray, name: str = "image") -> np.ndarray:
     return percentile_normalise(image)
 
 
+def header_size(path: Path) -> tuple[int, int] | None:
+    """(height, width) of an image file from its header alone, without decoding the pixels;
+    None when Pillow does not know the format or cannot parse the header (OpenCV may still).
+
+    It asks Pillow's format plugins directly, as ``PIL.Image.open`` does, but without its
+    decompression-bomb check, which would refuse the largest files before saying their size.
+    """
+    from PIL import Image
+
+    Image.init()
+    with path.open("rb") as fp:
+        prefix = fp.read(16)
+        for fmt in Image.ID:
+            factory, accept = Image.OPEN[fmt]
+            accepted = accept is None or accept(prefix)
+            if not accepted or isinstance(accepted, str):  # a str: a reason it is not
+                continue
+            fp.seek(0)
+            try:
+                width, height = factory(fp, str(path)).size
+            except Exception:  # not this format, or a header Pillow cannot parse
+                continue
+            return height, width
+    return None
+
+
+def check_pixels(path: Path, size: tuple[int, int]) -> None:
+    """UserError naming the file if an image of ``size`` (height, width) has more than
+    MAX_PIXELS pixels."""
+    h, w = size
+    if h * w > MAX_PIXELS:
+        raise UserError(
+            f"{path}: image of {h}x{w} pixels ({h * w / 1e6:.0f} megapixels) is too large; "
+            f"register reads at most {MAX_PIXELS / 1e6:g} megapixels"
+        )
+
+
 def read_image(path: str | Path) -> np.ndarray:
     """Read an image file (PNG, TIFF, JPEG, ... 8/16-bit or float) as (H, W) float32 in [0, 1].
 
     See :func:`to_unit_grey` for the value mapping. Raises UserError naming the file when it is
-    missing, unreadable or not an image.
+    missing, unreadable, not an image or larger than MAX_PIXELS (read from the header, before
+    decoding, where Pillow knows the format).
     """
     path = Path(path)
     if not path.is_file():
         raise UserError(f"{path}: no such image file")
     try:
+        size = header_size(path)
+        if size is not None:
+            check_pixels(path, size)
         data = np.fromfile(path, np.uint8)
     except OSError as err:
         raise UserError(f"{path}: cannot read the file: {err}") from err
     image = cv2.imdecode(data, cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR) if data.size else None
     if image is None:
         raise UserError(f"{path}: not an image file OpenCV can decode (PNG, TIFF, JPEG, ...)")
+    check_pixels(path, image.shape[:2])
     return to_unit_grey(image, str(path))
 
 
@@ -293,13 +340,17 @@ def register_files(
     rotation_search: bool | None = None,
 ) -> RegisterOutput:
     """Register two image files and write ``homography.json``, ``overlay.png`` and
-    ``matches.png`` to ``out_dir``. ``pipeline`` None picks "weighted" for learned checkpoints,
+    ``matches.png`` to ``out_dir`` (by :func:`write_outputs`: all or none of them, and no
+    earlier run's beside them). ``pipeline`` None picks "weighted" for learned checkpoints,
     "classical" otherwise; ``rotation_search`` None takes the ``evaluate.methods`` entry's
     (off for a checkpoint file or a baseline kind).
 
     Raises:
         UserError: a bad input (naming the file) before any work, or a failed estimate (after
-            writing ``homography.json`` with ``"ok": false`` and ``matches.png``).
+            writing ``homography.json`` with ``"ok": false`` and ``matches.png``, and removing
+            an earlier run's ``overlay.png``).
+        WriteError (a UserError): an output could not be written (a full disk); the earlier
+            outputs are left as they were.
     """
     from xspec.report.registration_figures import draw_matches, draw_overlay
 
@@ -312,51 +363,92 @@ def register_files(
     for image, name in zip((thermal, visible), names, strict=True):
         check_size(image, name)
     out = Path(out_dir)
+    created = not out.exists()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise UserError(f"--out {out}: cannot create the folder: {err}") from err
-    if rotation_search is None:
-        rotation_search = spec.spec.rotation_search
-    result = register_images(
-        thermal, visible, spec.build(), pipeline, params, names, rotation_search
-    )
+    try:
+        if rotation_search is None:
+            rotation_search = spec.spec.rotation_search
+        result = register_images(
+            thermal, visible, spec.build(), pipeline, params, names, rotation_search
+        )
 
-    files = {"json": out / "homography.json", "matches": out / "matches.png"}
-    record = {
-        "H": None if result.homography is None else result.homography.tolist(),
-        "direction": DIRECTION,
-        "ok": result.ok,
-        "reason": result.reason,
-        "warning": result.warning,
-        "method": spec.name,
-        "kind": spec.kind,
-        "pipeline": pipeline,
-        "rotation_search": rotation_search,
-        "rotation": result.rotation,
-        "n_matches": result.n_matches,
-        "n_inliers": result.n_inliers,
-        "inputs": {
-            "thermal": {"path": names[0], "shape": list(thermal.shape)},
-            "visible": {"path": names[1], "shape": list(visible.shape)},
-        },
-        "settings": pipeline_settings(pipeline, params).model_dump(),
-    }
-    files["json"].write_text(json.dumps(record, indent=1) + "\n")
-    _write_png(files["matches"], draw_matches(thermal, visible, result))
+        files = {"json": out / "homography.json", "matches": out / "matches.png"}
+        record = {
+            "H": None if result.homography is None else result.homography.tolist(),
+            "direction": DIRECTION,
+            "ok": result.ok,
+            "reason": result.reason,
+            "warning": result.warning,
+            "method": spec.name,
+            "kind": spec.kind,
+            "pipeline": pipeline,
+            "rotation_search": rotation_search,
+            "rotation": result.rotation,
+            "n_matches": result.n_matches,
+            "n_inliers": result.n_inliers,
+            "inputs": {
+                "thermal": {"path": names[0], "shape": list(thermal.shape)},
+                "visible": {"path": names[1], "shape": list(visible.shape)},
+            },
+            "settings": pipeline_settings(pipeline, params).model_dump(),
+        }
+        contents = {
+            files["json"]: (json.dumps(record, indent=1) + "\n").encode(),
+            files["matches"]: _png(files["matches"], draw_matches(thermal, visible, result)),
+        }
+        if result.ok:
+            files["overlay"] = out / "overlay.png"
+            overlay = draw_overlay(visible, thermal, result.homography)
+            contents[files["overlay"]] = _png(files["overlay"], overlay)
+        write_outputs(contents, stale=[out / name for name in OUTPUTS])
+    except BaseException:
+        if created:
+            with contextlib.suppress(OSError):  # not empty: a failed estimate's outputs
+                out.rmdir()  # the folder this run made, left empty
+        raise
     if not result.ok:
         raise UserError(
             f"registering {names[0]} onto {names[1]} with {spec.name} ({pipeline}) failed: "
             f"{result.reason} ({result.n_matches} matches, {result.n_inliers} inliers; see "
             f"{files['matches']})"
         )
-    files["overlay"] = out / "overlay.png"
-    _write_png(files["overlay"], draw_overlay(visible, thermal, result.homography))
     return RegisterOutput(result, record, files)
 
 
-def _write_png(path: Path, image: np.ndarray) -> None:
+OUTPUTS = ("homography.json", "matches.png", "overlay.png")  # what a run may write to --out
+
+
+def write_outputs(contents: dict[Path, bytes], stale: list[Path]) -> None:
+    """Write the files of one run, all or none: each is written to a temporary file beside it
+    (:func:`xspec.atomic.atomic_path`), and they replace the earlier files, the first one last,
+    only once every one is complete; then the ``stale`` paths this run did not write are
+    removed, so that no earlier run's output is left beside this run's.
+
+    Raises:
+        WriteError (a UserError): naming the file that could not be written and the OS reason;
+            no file has been replaced or removed.
+    """
+    with contextlib.ExitStack() as stack:
+        for path, data in contents.items():
+            tmp = stack.enter_context(atomic_path(path))
+            try:
+                tmp.write_bytes(data)
+            except OSError as err:  # named here: every atomic_path would name its own path
+                raise write_error(path, err) from err
+    for path in stale:
+        if path not in contents:
+            try:
+                path.unlink(missing_ok=True)
+            except OSError as err:
+                raise UserError(f"cannot remove {path} of an earlier run: {err.strerror}") from err
+
+
+def _png(path: Path, image: np.ndarray) -> bytes:
+    """``image`` encoded as PNG; UserError naming ``path`` if OpenCV cannot encode it."""
     ok, data = cv2.imencode(".png", image)
     if not ok:
         raise UserError(f"{path}: could not encode the figure")
-    path.write_bytes(data.tobytes())
+    return data.tobytes()

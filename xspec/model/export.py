@@ -10,13 +10,17 @@ The ONNX model takes ``image`` (B, 1, H, W) float32 in [0, 1], H and W multiples
 
 It uses torch's ``torch.export``-based ONNX exporter, which needs the ``onnx`` and ``onnxscript``
 packages (``pip install -e '.[export]'``); :func:`check_onnx` compares the exported model with
-PyTorch using ``onnxruntime``.
+PyTorch using ``onnxruntime``. The opset is one of :func:`opset_range` (checked before any work,
+and in the written model), and the file is written whole or not at all (:func:`save_program`).
 """
 
 from __future__ import annotations
 
 import contextlib
 import logging
+import os
+import shutil
+import tempfile
 import warnings
 from collections.abc import Iterator, Sequence
 from pathlib import Path
@@ -25,6 +29,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
+from xspec.atomic import write_error
 from xspec.errors import UserError, check_output_file
 from xspec.model.io import load_model
 from xspec.model.network import CELL, MultiPoint, logits_to_heatmap
@@ -32,6 +37,7 @@ from xspec.model.network import CELL, MultiPoint, logits_to_heatmap
 INPUT_NAME = "image"
 OUTPUT_NAMES = ("logits", "heatmap", "descriptors")
 MIN_CELLS = 2  # reflection padding at the 1/8 level needs at least 2 cells per side
+MIN_OPSET = 18  # torch's exporter implements its ops at 18; older ones it cannot convert to
 
 
 class ExportedFeatures(nn.Module):
@@ -72,9 +78,81 @@ def _quiet_exporter() -> Iterator[None]:
         logger.setLevel(level)
 
 
+def opset_range() -> tuple[int, int]:
+    """The opsets :func:`export_model` writes: MIN_OPSET to the newest the onnx package knows
+    (torch converts its opset-18 model up to it; below 18 the conversion fails on this
+    network's axes inputs, and torch prints the trace and keeps 18)."""
+    import onnx
+
+    return MIN_OPSET, onnx.defs.onnx_opset_version()
+
+
+def check_opset(opset: int | None, flag: str = "opset") -> None:
+    """UserError naming ``flag`` unless ``opset`` is None (torch's default) or in
+    :func:`opset_range`."""
+    if opset is None:
+        return
+    _require("onnx")
+    low, high = opset_range()
+    if not low <= opset <= high:
+        raise UserError(f"{flag} {opset}: the installed exporter writes opsets {low} to {high}")
+
+
+def written_opset(path: str | Path) -> int | None:
+    """The default-domain opset a saved ONNX model imports (None if none); reads no weights."""
+    import onnx
+
+    model = onnx.load(str(path), load_external_data=False)
+    return next((o.version for o in model.opset_import if o.domain in ("", "ai.onnx")), None)
+
+
+def save_program(program: torch.onnx.ONNXProgram, path: Path, opset: int | None = None) -> None:
+    """Write an exported program to ``path`` whole or not at all.
+
+    It is saved into a temporary folder beside ``path`` under ``path``'s name, with the
+    external-data file (``<name>.data``) the exporter writes for large models, checked to
+    import ``opset`` (when given), and only then moved into place: the data file first, the
+    model last; an earlier data file that this model does not use is removed.
+
+    Raises:
+        WriteError (a UserError): naming ``path`` and the OS reason (a full disk); nothing is
+            left and an earlier file at ``path`` is unchanged.
+        UserError: the written model imports another opset than ``opset``.
+    """
+    data = path.with_name(path.name + ".data")
+    try:
+        staging = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent))
+    except OSError as err:
+        raise write_error(path, err) from err
+    try:
+        program.save(staging / path.name)
+        got = written_opset(staging / path.name)
+        if opset is not None and got != opset:
+            raise UserError(f"opset {opset} was asked but the exporter wrote opset {got}")
+        external = (staging / data.name).exists()
+        if external:
+            os.replace(staging / data.name, data)
+        os.replace(staging / path.name, path)
+        if not external:
+            data.unlink(missing_ok=True)
+    except OSError as err:
+        if isinstance(err, UserError):
+            raise
+        raise write_error(path, err) from err
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+
+
 def export_model(model: MultiPoint, path: str | Path, opset: int | None = None) -> Path:
-    """Write ``model`` (put in eval mode) to the ONNX file ``path``; returns the path."""
+    """Write ``model`` (put in eval mode) to the ONNX file ``path`` at ``opset`` (default:
+    torch's, 20 in torch 2.13); returns the path.
+
+    Raises:
+        UserError: ``opset`` outside :func:`opset_range`, a bad ``path``, onnx or onnxscript
+            not installed, or the write failing (nothing is left, see :func:`save_program`).
+    """
     _require("onnx", "onnxscript")
+    check_opset(opset)
     path = check_output_file(path, "onnx file")
     wrapper = ExportedFeatures(model.eval()).eval()
     dim = torch.export.Dim
@@ -89,10 +167,7 @@ def export_model(model: MultiPoint, path: str | Path, opset: int | None = None) 
         )  # fmt: skip
     if program is None:
         raise RuntimeError("torch.onnx.export returned no program")
-    try:
-        program.save(str(path))
-    except OSError as err:
-        raise UserError(f"{path}: cannot write the ONNX file: {err}") from err
+    save_program(program, path, opset)
     model.eval()
     return path
 
@@ -111,11 +186,20 @@ def check_onnx(
     model: MultiPoint, path: str | Path, sizes: Sequence[tuple[int, int, int]] = ((1, 64, 96),)
 ) -> dict[str, float]:
     """Largest absolute difference per output between onnxruntime and PyTorch (eval mode, fp32)
-    on seeded random images of each (B, H, W) in ``sizes``."""
+    on seeded random images of each (B, H, W) in ``sizes``.
+
+    Raises:
+        UserError: onnxruntime is not installed or cannot load the model (e.g. an opset newer
+            than it runs).
+    """
     _require("onnxruntime")
     import onnxruntime as ort
 
-    session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    try:
+        session = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
+    except Exception as err:  # onnxruntime's own classes derive from Exception only
+        why = str(err).strip().rsplit(". ", 1)[-1]  # its last sentence says why; the rest, where
+        raise UserError(f"onnxruntime {ort.__version__} cannot load {path}: {why}") from err
     wrapper = ExportedFeatures(model.eval()).eval()
     generator = torch.Generator().manual_seed(0)
     diff = dict.fromkeys(OUTPUT_NAMES, 0.0)
