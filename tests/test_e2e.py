@@ -175,8 +175,10 @@ def test_repro_finetunes_every_variant(project: Path) -> None:
 
 
 def test_real_data_source_generates_nothing(project: Path, write_dataset, tmp_path: Path) -> None:
-    """data.source: multipoint reads the user's files; the synthetic images are not rendered."""
-    train, test = write_dataset("training", 6, shape=(32, 40)), write_dataset("test", 2, seed=4)
+    """data.source: multipoint reads the user's files; the synthetic images are not rendered.
+    (Training images at least the tiny params' crop, 128 x 160, which `split` now checks.)"""
+    train = write_dataset("training", 6, shape=(128, 160))
+    test = write_dataset("test", 2, seed=4)
     params = yaml.safe_load((project / "params.yaml").read_text())
     params["data"] = {
         "source": "multipoint",
