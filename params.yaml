@@ -176,6 +176,9 @@ evaluate:
     confidence: 0.999
     max_iters: 2000
     seed: 0
+    # opencv_ransac | lo_ransac | magsac | prosac (OpenCV's RANSAC, the project's LO-RANSAC,
+    # OpenCV's USAC MAGSAC++ and PROSAC): benchmarks/estimator_stress.py
+    estimator: opencv_ransac
   weighted:
     # Soft matching at test time: tau 0.001, not training's 0.01. With 5120 keypoints per
     # 512x640 image (1200 per training crop) the softmax at 0.01 leaves mass on many targets,
@@ -193,7 +196,8 @@ evaluate:
     # 34 -> 42 successes of 128 at 10 px (11 gained, 3 lost; 60 held-out pairs: 55 -> 72 of
     # 240), for 1-45 % more registration time per pair; 12 and 48 px give 41 and 43 (README,
     # "Why the weighted pipeline fails a pair").
-    ransac: {threshold: 6.0, confidence: 0.999, max_iters: 2000, seed: 0, wide_threshold: 24.0}
+    # estimator: lo_ransac (weighted sampling), or OpenCV's opencv_ransac | magsac | prosac.
+    ransac: {threshold: 6.0, confidence: 0.999, max_iters: 2000, seed: 0, wide_threshold: 24.0, estimator: lo_ransac}
   thresholds:
     success_px: [2.0, 5.0, 10.0, 25.0]
     correct_px: 3.0

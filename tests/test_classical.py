@@ -7,12 +7,16 @@ import torch
 
 from xspec.data.synthetic import FlightConditions, render_pair
 from xspec.geometry import mean_corner_error, transform_points_np
+from xspec.methods.base import Features
+from xspec.params import RansacParams
 from xspec.registration.classical import (
+    Classical,
     ClassicalResult,
     _opencv_mutual,
     classical_register,
     mutual_nearest_neighbours,
 )
+from xspec.registration.ransac import robust_homography
 
 HEIGHT, WIDTH = 256, 320
 FLIGHT = FlightConditions("t", 12.0, "test", 1)
@@ -187,3 +191,118 @@ class TestClassicalRegister:
             classical_register(
                 np.zeros((3, 2)), np.zeros((4, 8)), np.zeros((4, 2)), np.zeros((4, 8))
             )
+
+
+def _matched_points(
+    seed: int, n: int = 400, outliers: float = 0.5
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(H, src (n, 2), dst (n, 2), is_inlier (n,)): inliers under a random homography with
+    0.5 px noise, outliers uniform, in a 320x256 image."""
+    rng = np.random.default_rng(seed)
+    H = random_homography(rng, HEIGHT, WIDTH)
+    src = rng.uniform(0, [WIDTH, HEIGHT], (n, 2))
+    dst = transform_points_np(H, src) + rng.normal(0.0, 0.5, (n, 2))
+    bad = rng.permutation(n)[: int(outliers * n)]
+    dst[bad] = rng.uniform(0, [WIDTH, HEIGHT], (len(bad), 2))
+    inlier = np.ones(n, bool)
+    inlier[bad] = False
+    return H, src, dst, inlier
+
+
+ESTIMATOR_NAMES = ("opencv_ransac", "lo_ransac", "magsac", "prosac")
+
+
+class TestEstimators:
+    """The ``estimator`` setting of the classical pipeline (``RansacParams.estimator``)."""
+
+    @pytest.mark.parametrize("estimator", ESTIMATOR_NAMES)
+    def test_recovers_a_known_homography(self, estimator: str) -> None:
+        for seed in range(3):
+            H, src, dst, inlier = _matched_points(seed)
+            desc = np.eye(len(src), dtype=np.float32)  # match i <-> i, distance 0
+            result = classical_register(src, desc, dst, desc, estimator=estimator, seed=seed)
+            assert result.ok, result.reason
+            assert _ace(result, H) < 1.0, (estimator, seed)
+            assert result.inliers.shape == (len(src),)
+            # the mask is in the matches' order (PROSAC's reordering undone)
+            assert (result.inliers == inlier).mean() > 0.97
+
+    @pytest.mark.parametrize("estimator", ESTIMATOR_NAMES)
+    def test_deterministic_for_a_seed(self, estimator: str) -> None:
+        _, src, dst, _ = _matched_points(7, outliers=0.7)
+        quality = np.random.default_rng(0).uniform(size=len(src))
+        runs = [
+            robust_homography(src, dst, estimator, 3.0, 0.999, 2000, seed, quality)
+            for seed in (3, 3, 4, 5, 6)
+        ]
+        np.testing.assert_array_equal(runs[0].homography, runs[1].homography)
+        np.testing.assert_array_equal(runs[0].inliers, runs[1].inliers)
+        # the seed reaches the generator: with few iterations, other seeds, other models;
+        # not cv2.RANSAC's (OpenCV 5 runs it on a generator cv2.setRNGSeed does not reach)
+        few = [robust_homography(src, dst, estimator, 3.0, 0.999, 20, s, quality) for s in range(6)]
+        found = {f.homography.tobytes() for f in few if f.homography is not None}
+        assert len(found) == 1 if estimator == "opencv_ransac" else len(found) > 1, estimator
+
+    def test_opencv_ransac_is_todays_call(self) -> None:
+        _, src, dst, _ = _matched_points(1)
+        cv2.setRNGSeed(5)
+        H, mask = cv2.findHomography(
+            src.reshape(-1, 1, 2), dst.reshape(-1, 1, 2), cv2.RANSAC,
+            ransacReprojThreshold=3.0, maxIters=2000, confidence=0.999,
+        )  # fmt: skip
+        result = robust_homography(src, dst, "opencv_ransac", 3.0, 0.999, 2000, 5)
+        np.testing.assert_array_equal(result.homography, H / H[2, 2])
+        np.testing.assert_array_equal(result.inliers, mask.ravel().astype(bool))
+
+    @pytest.mark.parametrize(
+        ("estimator", "flag"), [("magsac", cv2.USAC_MAGSAC), ("prosac", cv2.USAC_PROSAC)]
+    )
+    def test_usac_settings_are_the_flags(self, estimator: str, flag: int) -> None:
+        """At seed 0 (the flags' fixed generator state) the UsacParams give the flag's result."""
+        for seed in range(2):
+            _, src, dst, _ = _matched_points(seed, outliers=0.6)
+            H, mask = cv2.findHomography(src, dst, flag, 3.0, maxIters=2000, confidence=0.999)
+            result = robust_homography(src, dst, estimator, 3.0, 0.999, 2000, 0)
+            np.testing.assert_array_equal(result.homography, H)
+            np.testing.assert_array_equal(result.inliers, mask.ravel().astype(bool))
+
+    def test_prosac_samples_by_quality(self) -> None:
+        """90 % outliers placed first: PROSAC in the given order fails within 200 iterations,
+        ranked by a quality that puts the inliers first it finds the model at once."""
+        H, src, dst, inlier = _matched_points(3, n=500, outliers=0.9)
+        order = np.argsort(inlier, kind="stable")  # outliers first
+        src, dst, inlier = src[order], dst[order], inlier[order]
+        ranked = robust_homography(src, dst, "prosac", 3.0, 0.999, 200, 0, inlier.astype(float))
+        assert ranked.homography is not None
+        ace = mean_corner_error(
+            torch.from_numpy(ranked.homography)[None], torch.from_numpy(H)[None], (HEIGHT, WIDTH)
+        )
+        assert ace.item() < 1.0
+        assert (ranked.inliers == inlier).mean() > 0.97
+        plain = robust_homography(src, dst, "prosac", 3.0, 0.999, 200, 0)
+        assert plain.homography is None or (plain.inliers != inlier).sum() > 10
+
+    def test_pipeline_setting_reaches_the_estimator(self) -> None:
+        H, src, dst, _ = _matched_points(2)
+        desc = np.eye(len(src), dtype=np.float32)
+        features = [Features(p, np.ones(len(p), np.float32), desc) for p in (src, dst)]
+        for estimator in ESTIMATOR_NAMES:
+            est = Classical(RansacParams(estimator=estimator))(*features, (HEIGHT, WIDTH))
+            direct = classical_register(src, desc, dst, desc, estimator=estimator)
+            np.testing.assert_array_equal(est.homography, direct.homography)
+
+    def test_unknown_estimator_raises(self) -> None:
+        _, src, dst, _ = _matched_points(0, n=20)
+        desc = np.eye(20, dtype=np.float32)
+        with pytest.raises(ValueError, match="estimator 'usac'"):
+            classical_register(src, desc, dst, desc, estimator="usac")
+        with pytest.raises(ValueError, match="estimator 'MAGSAC'"):
+            robust_homography(src, dst, "MAGSAC")
+
+    @pytest.mark.parametrize("estimator", ESTIMATOR_NAMES)
+    def test_degenerate_points_fail_cleanly(self, estimator: str) -> None:
+        kp = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [3.0, 3.0], [4.0, 4.0]])
+        desc = np.eye(5, dtype=np.float32)
+        result = classical_register(kp, desc, kp, desc, estimator=estimator)
+        assert not result.ok and result.reason and result.homography is None
+        assert result.inliers.shape == (5,) and not result.inliers.any()

@@ -399,3 +399,39 @@ class TestStrictAndBounded:
         raw["evaluate"]["methods"]["xfeat_net"]["options"]["reliability"] = "yes"
         msg = self._error(tmp_path, raw)
         assert "xfeat_net" in msg and "reliability" in msg, msg
+
+
+class TestEstimator:
+    """``estimator`` of both pipelines' RANSAC settings (RansacParams, WeightedRansacParams)."""
+
+    def _error(self, tmp_path: Path, raw: dict) -> str:
+        with pytest.raises(ParamsError) as info:
+            load_params(_write(tmp_path, raw))
+        return str(info.value)
+
+    def test_defaults_are_todays_estimators(self) -> None:
+        for name in ("params.yaml", "tests/params.tiny.yaml"):
+            params = load_params(ROOT / name)
+            assert params.evaluate.classical.estimator == "opencv_ransac"
+            assert params.evaluate.weighted.ransac.estimator == "lo_ransac"
+            assert params.finetune.validation.ransac.estimator == "lo_ransac"
+
+    @pytest.mark.parametrize("estimator", ["opencv_ransac", "lo_ransac", "magsac", "prosac"])
+    def test_every_estimator_in_both_pipelines(self, tmp_path, raw, estimator: str) -> None:
+        raw["evaluate"]["classical"]["estimator"] = estimator
+        raw["evaluate"]["weighted"]["ransac"]["estimator"] = estimator
+        params = load_params(_write(tmp_path, raw))
+        assert params.evaluate.classical.estimator == estimator
+        assert params.evaluate.weighted.ransac.estimator == estimator
+
+    @pytest.mark.parametrize("value", ["MAGSAC", "usac_magsac", "magsac++", "", 1, True, None])
+    @pytest.mark.parametrize("section", ["classical", "weighted"])
+    def test_invalid_value_is_one_clear_error(self, tmp_path, raw, section, value) -> None:
+        ransac = raw["evaluate"][section]
+        ransac = ransac["ransac"] if section == "weighted" else ransac
+        ransac["estimator"] = value
+        msg = self._error(tmp_path, raw)
+        key = "evaluate.classical" if section == "classical" else "evaluate.weighted.ransac"
+        assert f"{key}.estimator = {value!r}" in msg, msg
+        assert "'opencv_ransac', 'lo_ransac', 'magsac' or 'prosac'" in msg, msg
+        assert msg.count(" = ") == 1, msg  # one error, not one per accepted value

@@ -32,6 +32,7 @@ from xspec.registration.ransac import (
     _triplet_check,
     all_inlier_probability,
     minimal_homographies,
+    opencv_ransac_batch,
     reprojection_errors,
     weighted_ransac_batch,
 )
@@ -809,3 +810,84 @@ class TestPipelines:
         src_out, tgt_out, h = _synthetic_pair(self.size)
         with pytest.raises(ValueError, match="image_size"):
             WeightedPipeline()(src_out, tgt_out, (64, 64))
+
+
+def _noisy_soft_matches(seed: int, n: int = 3000, good: int = 600, noise: float = 4.0):
+    """(h, Keypoints, Matches): ``good`` of ``n`` matches near the truth (``noise`` px), the
+    rest uniform in 640x512, in a random order, all scores 1."""
+    h = _homography().float()
+    rng = np.random.default_rng(seed)
+    src = rng.uniform(0, [640, 512], (n, 2))
+    dst = rng.uniform(0, [640, 512], (n, 2))
+    near = rng.permutation(n)[:good]
+    exact = transform_points(h.double()[None], torch.from_numpy(src[None, near]))[0]
+    dst[near] = exact.numpy() + rng.normal(0, noise, (good, 2))
+    ones = torch.ones(1, n)
+    kp = Keypoints(torch.from_numpy(src).float()[None], ones, torch.zeros(1, n, 1))
+    return h, kp, Matches(torch.from_numpy(dst).float()[None], ones, kp.descriptors, ones)
+
+
+OPENCV_ESTIMATORS = ("opencv_ransac", "magsac", "prosac")
+
+
+class TestWeightedEstimators:
+    """The weighted pipeline's ``estimator`` setting (``WeightedRansacParams.estimator``)."""
+
+    @pytest.mark.parametrize("estimator", ("lo_ransac", *OPENCV_ESTIMATORS))
+    def test_recovers_homography(self, estimator: str) -> None:
+        """The synthetic pair's soft matches, those of its empty cells (all mapped to one
+        pseudo-target, score ~1e-26) given no sampling weight: OpenCV's estimators do not
+        weigh samples, and on those matches they find only degenerate models."""
+        size = (128, 160)
+        src_out, tgt_out, h = _synthetic_pair(size)
+        src, matches = extract_and_match(src_out, tgt_out, size)
+        scores = src.scores * matches.scores * matches.match_scores
+        sampling = torch.where(scores > 1e-6, scores, 0.0)
+        est = WeightedPipeline(seed=0, estimator=estimator).estimate(src, matches, sampling)
+        assert est.ok.all()
+        assert set(est.inliers.unique().tolist()) <= {0.0, 1.0} and est.inliers.sum() >= 12
+        assert mean_corner_error(est.homography, h, size).item() < 1.0
+
+    @pytest.mark.parametrize("estimator", ("lo_ransac", *OPENCV_ESTIMATORS))
+    def test_wide_stage_with_each_estimator(self, estimator: str) -> None:
+        """Noisy matches (600 of 3000 within 4 px): 24 px, then 6 px, then the DLT; the same
+        result for the same seed."""
+        for seed in range(2):
+            h, kp, matches = _noisy_soft_matches(seed)
+            pipeline = WeightedPipeline(
+                ransac_threshold=6.0, wide_threshold=24.0, seed=seed, estimator=estimator
+            )
+            est = pipeline.estimate(kp, matches)
+            assert est.ok.all(), (estimator, seed)
+            assert mean_corner_error(est.homography, h[None], (512, 640)).item() < 3.0
+            again = pipeline.estimate(kp, matches)
+            assert torch.equal(est.homography, again.homography)
+            assert torch.equal(est.inliers, again.inliers)
+
+    def test_from_params(self) -> None:
+        from xspec.params import WeightedRansacParams
+
+        assert WeightedRansacParams().estimator == "lo_ransac"  # today's pipeline unchanged
+        ransac = WeightedRansacParams(threshold=6.0, wide_threshold=24.0, estimator="magsac")
+        assert WeightedPipeline.from_params(0.001, 8, ransac).estimator == "magsac"
+        with pytest.raises(ValueError, match="estimator 'magsac\\+\\+'"):
+            WeightedPipeline(estimator="magsac++")
+
+    @pytest.mark.parametrize("estimator", OPENCV_ESTIMATORS)
+    def test_batch_contract(self, estimator: str) -> None:
+        h, src, dst, _ = _ransac_problem()
+        src, dst = src[None], dst[None]
+        n = src.shape[1]
+        weights = torch.ones(2, n)
+        weights[0, ::2] = 0.0  # half the matches never seen by the estimator: still inliers
+        weights[1, 3:] = 0.0  # three usable matches: a failure
+        est, inliers, ok, iters = opencv_ransac_batch(
+            src.expand(2, -1, -1), dst.expand(2, -1, -1), weights, 3.0, estimator=estimator
+        )
+        assert est.shape == (2, 3, 3) and inliers.shape == (2, n) and iters.tolist() == [0, 0]
+        assert ok.tolist() == [True, False]
+        assert torch.equal(est[1], torch.eye(3, dtype=est.dtype)) and not inliers[1].any()
+        errors = reprojection_errors(est[:1], src[0], dst[0])[0]
+        assert torch.equal(inliers[0], errors < 3.0)
+        assert inliers[0, ::2].sum() > 0  # counted on all matches
+        assert mean_corner_error(est[:1], h[None], (240, 320)).item() < 1.0

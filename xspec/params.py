@@ -433,13 +433,25 @@ class PipelineParams(Section):
     window: PositiveInt = 8  # keypoint extraction window, pixels
 
 
+# The robust estimators of both pipelines (xspec.registration.ransac.ESTIMATORS): OpenCV's
+# RANSAC with LM refinement, the project's LO-RANSAC, OpenCV's USAC MAGSAC++ and PROSAC.
+Estimator = Literal["opencv_ransac", "lo_ransac", "magsac", "prosac"]
+
+
 class RansacParams(Section):
-    """A RANSAC at test time: ``evaluate.classical`` (OpenCV's) and ``evaluate.weighted.ransac``."""
+    """A RANSAC at test time: ``evaluate.classical`` (OpenCV's) and ``evaluate.weighted.ransac``.
+
+    ``estimator``: ``opencv_ransac`` (``cv2.RANSAC`` and Levenberg-Marquardt, the classical
+    pipeline's default), ``lo_ransac`` (the project's, the weighted pipeline's default),
+    ``magsac`` (OpenCV's MAGSAC++) or ``prosac`` (OpenCV's PROSAC, sampling the best matches
+    first: smallest descriptor distance, or largest sampling weight).
+    """
 
     threshold: Annotated[float, Field(gt=0.0)] = 3.0  # pixels, inlier reprojection error
     confidence: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.999
     max_iters: Annotated[int, Field(gt=0, le=1_000_000)] = 2000
     seed: Seed = 0
+    estimator: Estimator = "opencv_ransac"
 
 
 class WeightedRansacParams(RansacParams):
@@ -448,8 +460,10 @@ class WeightedRansacParams(RansacParams):
     With ``wide_threshold`` (pixels) a first RANSAC at that threshold finds the homography's
     basin among the soft matches, and the RANSAC at ``threshold`` then samples only that
     stage's inliers (it still counts and refits on all matches). None: one RANSAC, the paper's.
+    ``estimator`` runs both stages; the final weighted DLT stays.
     """
 
+    estimator: Estimator = "lo_ransac"
     wide_threshold: Annotated[float, Field(gt=0.0)] | None = None
 
     @model_validator(mode="after")
@@ -560,15 +574,16 @@ class EvaluateMethod(Section):
 
     @model_validator(mode="after")
     def _registered(self) -> EvaluateMethod:
-        # Imported here: the registries import the implementations (torch, OpenCV).
+        # Imported here (the registries' modules import this one). They declare their entries,
+        # so this imports no implementation (torch, OpenCV) unless a name is not declared.
         from xspec.methods.registry import METHODS, is_dense
         from xspec.registration.interface import PIPELINES, needs_dense
 
-        if self.kind not in METHODS.names():
+        if not METHODS.knows(self.kind):
             raise ValueError(f"kind {self.kind!r}: known methods are {', '.join(METHODS.names())}")
         METHODS.get(self.kind).validate(self.options, strict=True)
         for name in self.pipelines:
-            if name not in PIPELINES.names():
+            if not PIPELINES.knows(name):
                 raise ValueError(
                     f"pipelines: {name!r} is not a pipeline; known: {', '.join(PIPELINES.names())}"
                 )

@@ -160,7 +160,7 @@ def opencv_features(
     if not keypoints or descriptors is None:
         return empty_features(dim, binary)
     return Features(
-        keypoints=np.array([k.pt for k in keypoints], np.float32).reshape(-1, 2),
+        keypoints=cv2.KeyPoint_convert(keypoints).astype(np.float32).reshape(-1, 2),
         scores=np.array([k.response for k in keypoints], np.float32),
         descriptors=np.asarray(descriptors, np.uint8 if binary else np.float32),
         binary=binary,

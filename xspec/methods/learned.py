@@ -8,12 +8,10 @@ differentiable and weighted pipelines.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from pydantic import Field, NonNegativeInt, PositiveInt
 
 from xspec.errors import UserError
 from xspec.methods.base import (
@@ -23,7 +21,7 @@ from xspec.methods.base import (
     check_max_keypoints,
     heatmap_keypoints,
 )
-from xspec.methods.registry import METHODS
+from xspec.methods.registry import DEFAULT_THRESHOLD, METHODS, LearnedSettings
 from xspec.model.fold import fold_batchnorm
 from xspec.model.io import load_model
 from xspec.model.network import (
@@ -34,20 +32,6 @@ from xspec.model.network import (
     to_channels_last,
 )
 from xspec.model.xfeat import XFeatBackbone
-from xspec.registry import Settings
-
-DEFAULT_THRESHOLD = 1.5e-2  # MultiPoint's heatmap detection threshold
-
-
-class LearnedSettings(Settings):
-    """A learned method's ``options``; its checkpoint is the method's ``source``."""
-
-    threshold: Annotated[float, Field(ge=0.0)] = DEFAULT_THRESHOLD
-    nms_radius: NonNegativeInt = 4
-    max_keypoints: PositiveInt | None = None
-    border: NonNegativeInt = 0
-    reliability: bool = False
-    device: str = "cpu"
 
 
 # checkpoint, name and fast come from the method's source, its name and evaluate.fast_inference.

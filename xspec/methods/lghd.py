@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from pydantic import NonNegativeInt, PositiveInt
 
 from xspec.errors import UserError
 from xspec.methods.base import (
@@ -32,8 +31,7 @@ from xspec.methods.base import (
     strongest,
     to_uint8,
 )
-from xspec.methods.registry import METHODS
-from xspec.registry import Settings
+from xspec.methods.registry import METHODS, LghdSettings
 
 SCALES = 4
 ORIENTATIONS = 6
@@ -136,14 +134,6 @@ def lghd_descriptors(image: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
     hist = counts.transpose(2, 0, 3, 4, 1).reshape(len(keypoints), SCALES, -1).astype(np.float64)
     hist /= np.maximum(np.linalg.norm(hist, axis=-1, keepdims=True), 1e-12)
     return (hist.reshape(len(keypoints), DIM) / np.sqrt(SCALES)).astype(np.float32)
-
-
-class LghdSettings(Settings):
-    """FAST threshold (8-bit intensities), the strongest keypoints kept, border dropped."""
-
-    threshold: NonNegativeInt = 10
-    max_keypoints: PositiveInt | None = 2000
-    border: NonNegativeInt = PATCH // 2
 
 
 @METHODS.register("lghd", settings=LghdSettings)

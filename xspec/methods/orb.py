@@ -2,31 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any, Literal
+from typing import Any
 
 import cv2
 import numpy as np
-from pydantic import Field, NonNegativeInt, PositiveInt
 
 from xspec.methods.base import Features, opencv_detector, opencv_features
-from xspec.methods.registry import METHODS
-from xspec.registry import Settings
+from xspec.methods.registry import METHODS, OrbSettings
 
 BYTES = 32
-
-
-class OrbSettings(Settings):
-    """``cv2.ORB_create`` arguments (OpenCV's defaults, but 2000 features)."""
-
-    nfeatures: PositiveInt = 2000
-    scaleFactor: Annotated[float, Field(gt=1.0)] = 1.2  # noqa: N815 (OpenCV's names)
-    nlevels: PositiveInt = 8
-    edgeThreshold: NonNegativeInt = 31  # noqa: N815
-    firstLevel: NonNegativeInt = 0  # noqa: N815
-    WTA_K: Literal[2, 3, 4] = 2  # noqa: N815
-    scoreType: Literal[0, 1] = 0  # noqa: N815 (0 Harris, 1 FAST)
-    patchSize: Annotated[int, Field(ge=2)] = 31  # noqa: N815
-    fastThreshold: NonNegativeInt = 20  # noqa: N815
 
 
 @METHODS.register("orb", settings=OrbSettings)

@@ -2,27 +2,15 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Any
 
 import cv2
 import numpy as np
-from pydantic import Field, NonNegativeInt, PositiveInt
 
 from xspec.methods.base import Features, opencv_detector, opencv_features
-from xspec.methods.registry import METHODS
-from xspec.registry import Settings
+from xspec.methods.registry import METHODS, SiftSettings
 
 DIM = 128
-
-
-class SiftSettings(Settings):
-    """``cv2.SIFT_create`` arguments (OpenCV's defaults)."""
-
-    nfeatures: NonNegativeInt = 0
-    nOctaveLayers: PositiveInt = 3  # noqa: N815 (OpenCV's names)
-    contrastThreshold: Annotated[float, Field(ge=0.0)] = 0.04  # noqa: N815
-    edgeThreshold: Annotated[float, Field(gt=0.0)] = 10.0  # noqa: N815
-    sigma: Annotated[float, Field(gt=0.0)] = 1.6
 
 
 @METHODS.register("sift", settings=SiftSettings)

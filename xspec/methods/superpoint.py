@@ -13,12 +13,10 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Annotated
 
 import numpy as np
 import torch
 import torch.nn.functional as F
-from pydantic import Field, NonNegativeInt, PositiveInt
 from torch import Tensor, nn
 
 from xspec.methods.base import (
@@ -30,9 +28,8 @@ from xspec.methods.base import (
     empty_features,
     heatmap_keypoints,
 )
-from xspec.methods.registry import METHODS
+from xspec.methods.registry import METHODS, SuperPointSettings
 from xspec.model.network import CELL, logits_to_heatmap, sample_descriptors
-from xspec.registry import Settings
 
 DIM = 256
 HINT = "set evaluate.methods.superpoint.options.weights to the MagicLeap superpoint_v1.pth"
@@ -118,17 +115,6 @@ def load_superpoint(weights: str | Path | None) -> SuperPointNet:
             f"superpoint: {path} does not match the SuperPointNet architecture: {first}"
         ) from err
     return net.eval()
-
-
-class SuperPointSettings(Settings):
-    """SuperPoint's ``options``: the user's weights file and MagicLeap's detection settings."""
-
-    weights: str | Path | None = None
-    threshold: Annotated[float, Field(ge=0.0)] = 0.015
-    nms_radius: NonNegativeInt = 4
-    border: NonNegativeInt = 4
-    max_keypoints: PositiveInt | None = None
-    device: str = "cpu"
 
 
 @METHODS.register("superpoint", settings=SuperPointSettings)

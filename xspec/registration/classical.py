@@ -3,7 +3,8 @@
 Used for every feature method (handcrafted and learned): discrete keypoints and descriptors of a
 source and a target image in, a source -> target homography (or a recorded failure) out.
 OpenCV's ``findHomography`` with ``cv2.RANSAC`` does both the robust estimate and the
-Levenberg-Marquardt refinement of the reprojection error on the RANSAC inliers.
+Levenberg-Marquardt refinement of the reprojection error on the RANSAC inliers; the
+``estimator`` setting picks OpenCV's MAGSAC++ or PROSAC, or the project's LO-RANSAC, instead.
 
 Shapes: N source and K target keypoints, D descriptor size (bytes for binary descriptors),
 M matches. Points are (x, y) pixels; homographies map source pixels to target pixels.
@@ -20,6 +21,7 @@ import torch
 from xspec.methods.base import Features
 from xspec.params import RansacParams
 from xspec.registration.interface import PIPELINES, Estimate
+from xspec.registration.ransac import ESTIMATORS, robust_homography
 
 MIN_MATCHES = 4  # a homography has 8 degrees of freedom: four point correspondences
 
@@ -223,11 +225,16 @@ def classical_register(
     confidence: float = 0.999,
     max_iters: int = 2000,
     seed: int | None = 0,
+    estimator: str = "opencv_ransac",
 ) -> ClassicalResult:
     """Register a source image onto a target from their discrete features.
 
-    Mutual nearest-neighbour matching, then ``cv2.findHomography`` with RANSAC (reprojection
-    threshold in target pixels) and Levenberg-Marquardt refinement on the inliers. A hard pair
+    Mutual nearest-neighbour matching, then (``opencv_ransac``, the default)
+    ``cv2.findHomography`` with RANSAC (reprojection threshold in target pixels) and
+    Levenberg-Marquardt refinement on the inliers, or another estimator: OpenCV's MAGSAC++ or
+    PROSAC (its samples drawn first among the matches of smallest descriptor distance), or the
+    project's LO-RANSAC with uniform weights (``lo_ransac``;
+    :func:`xspec.registration.ransac.robust_homography`). A hard pair
     (too few keypoints or matches, no consensus, a degenerate model) never raises: it returns
     ``ok=False`` with a reason. Malformed inputs (wrong shapes, counts or dtypes) do raise.
 
@@ -240,12 +247,17 @@ def classical_register(
         ransac_threshold: RANSAC inlier threshold in pixels.
         confidence: RANSAC confidence, in (0, 1).
         max_iters: largest number of RANSAC iterations.
-        seed: OpenCV's RNG seed set right before RANSAC, so the result is reproducible; None
-            leaves OpenCV's RNG as it is.
+        seed: OpenCV's RNG seed set right before RANSAC; None leaves OpenCV's RNG as it is
+            (OpenCV 5.1's RANSAC does not draw from it: reproducible, and the same for every
+            seed). USAC and LO-RANSAC: their generator's seed; None: 0.
+        estimator: ``opencv_ransac``, ``magsac``, ``prosac`` or ``lo_ransac``
+            (:data:`xspec.registration.ransac.ESTIMATORS`).
 
     Returns:
         :class:`ClassicalResult`.
     """
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator {estimator!r} is not one of {ESTIMATORS}")
     desc_s = _check_descriptors(desc_s, binary, "desc_s")
     desc_t = _check_descriptors(desc_t, binary, "desc_t")
     kp_s = _check_keypoints(kp_s, desc_s, "kp_s")
@@ -262,26 +274,13 @@ def classical_register(
     dst = kp_t[matches[:, 1]].reshape(-1, 1, 2)
     if not (np.isfinite(src).all() and np.isfinite(dst).all()):
         return _failure("non-finite keypoint coordinates", matches, distances)
-    if seed is not None:
-        cv2.setRNGSeed(int(seed))
-    try:
-        H, mask = cv2.findHomography(
-            src,
-            dst,
-            cv2.RANSAC,
-            ransacReprojThreshold=float(ransac_threshold),
-            maxIters=int(max_iters),
-            confidence=float(confidence),
-        )
-    except cv2.error as err:  # degenerate input OpenCV refuses rather than fails on
-        return _failure(f"findHomography failed: {err.err}", matches, distances)
-    if H is None or mask is None:
-        return _failure("RANSAC found no model", matches, distances)
-    H = np.asarray(H, np.float64)
-    if not np.isfinite(H).all() or abs(H[2, 2]) < 1e-12 or abs(np.linalg.det(H)) < 1e-12:
-        return _failure("degenerate homography", matches, distances)
-    inliers = mask.reshape(-1).astype(bool)
-    return ClassicalResult(H / H[2, 2], True, "", matches, distances, inliers)
+    found = robust_homography(
+        src.reshape(-1, 2), dst.reshape(-1, 2), estimator, ransac_threshold, confidence,
+        max_iters, seed, quality=-distances,
+    )  # fmt: skip
+    if found.homography is None:
+        return _failure(found.reason, matches, distances)
+    return ClassicalResult(found.homography, True, "", matches, distances, found.inliers)
 
 
 @PIPELINES.register("classical", settings=RansacParams, needs_dense=False)
@@ -289,7 +288,8 @@ class Classical:
     """The classical pipeline (every method): :func:`classical_register` with ``settings``.
 
     Args:
-        settings: ``evaluate.classical`` (RANSAC threshold, confidence, iterations, seed).
+        settings: ``evaluate.classical`` (estimator, RANSAC threshold, confidence, iterations,
+            seed).
     """
 
     def __init__(self, settings: RansacParams | None = None) -> None:
@@ -300,7 +300,7 @@ class Classical:
         r = self.settings
         result = classical_register(
             source.keypoints, source.descriptors, target.keypoints, target.descriptors,
-            source.binary, r.threshold, r.confidence, r.max_iters, r.seed,
+            source.binary, r.threshold, r.confidence, r.max_iters, r.seed, r.estimator,
         )  # fmt: skip
         kp_s = np.asarray(source.keypoints).reshape(-1, 2)
         kp_t = np.asarray(target.keypoints).reshape(-1, 2)

@@ -66,7 +66,9 @@ def soft_argmax_windows(response: Tensor, window: int = 8) -> Tensor:
     return expected + origin
 
 
-def extract_keypoints(logits: Tensor, descriptors: Tensor, window: int = 8) -> Keypoints:
+def extract_keypoints(
+    logits: Tensor, descriptors: Tensor, window: int = 8, heatmap: Tensor | None = None
+) -> Keypoints:
     """Sub-pixel keypoints of a detector output, one per window, with scores and descriptors.
 
     The 64 raw pixel logits of each cell (dustbin dropped, not softmax-normalised) are unpacked to
@@ -78,6 +80,7 @@ def extract_keypoints(logits: Tensor, descriptors: Tensor, window: int = 8) -> K
         logits: (B, 65, Hc, Wc) detector logits.
         descriptors: (B, D, Hc, Wc) descriptor map.
         window: soft-argmax window side in pixels; must divide H = 8 Hc and W = 8 Wc.
+        heatmap: (B, H, W) ``logits_to_heatmap(logits)`` if computed before; None computes it.
 
     Returns:
         :class:`Keypoints` with N = (H / window)(W / window) points per image.
@@ -85,6 +88,7 @@ def extract_keypoints(logits: Tensor, descriptors: Tensor, window: int = 8) -> K
     response = cells_to_image(logits[:, :DUSTBIN])  # (B, H, W)
     image_size = (response.shape[1], response.shape[2])
     points = soft_argmax_windows(response, window)
-    heatmap = logits_to_heatmap(logits)
+    if heatmap is None:
+        heatmap = logits_to_heatmap(logits)
     scores = sample_map(heatmap[:, None], points, image_size)[..., 0]
     return Keypoints(points, scores, sample_descriptors(descriptors, points, image_size))

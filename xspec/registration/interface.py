@@ -10,6 +10,10 @@ one module in ``xspec/registration/`` that defines the class and registers it::
         def __init__(self, settings: MySettings) -> None: ...
         def __call__(self, source: Features, target: Features, image_size) -> Estimate: ...
 
+The package's pipelines are also declared here (name, module, settings, traits), so that
+validating params checks a pipeline's name and traits without importing its module (torch,
+OpenCV), which happens when it is built; a module that is not declared still works.
+
 Traits: ``needs_dense`` (bool), the pipeline needs a learned method's dense maps
 (``Features.dense``).
 """
@@ -20,12 +24,14 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
-import numpy as np
 from pydantic import BaseModel
 
+from xspec.params import RansacParams, WeightedEvalParams
 from xspec.registry import Registry
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from xspec.methods.base import Features
     from xspec.params import EvaluateParams
 
@@ -65,6 +71,8 @@ class Estimate:
 
     @property
     def n_inliers(self) -> int:
+        import numpy as np  # here: validating params imports this module, and needs no numpy
+
         return int(np.count_nonzero(self.inliers))
 
 
@@ -77,6 +85,8 @@ class RegistrationPipeline(Protocol):
 
 
 PIPELINES: Registry[RegistrationPipeline] = Registry("registration pipeline", "xspec.registration")
+PIPELINES.declare("classical", "xspec.registration.classical", RansacParams, needs_dense=False)
+PIPELINES.declare("weighted", "xspec.registration.weighted", WeightedEvalParams, needs_dense=True)
 
 
 def pipeline_settings(name: str, params: EvaluateParams) -> BaseModel:
@@ -90,7 +100,7 @@ def pipeline_settings(name: str, params: EvaluateParams) -> BaseModel:
 
 def build_pipeline(name: str, params: EvaluateParams) -> RegistrationPipeline:
     """Pipeline ``name`` with the evaluation's settings for it (UserError if unknown)."""
-    return PIPELINES.get(name).factory(pipeline_settings(name, params))
+    return PIPELINES.factory(name)(pipeline_settings(name, params))
 
 
 def build_pipelines(

@@ -26,7 +26,7 @@ from xspec.params import PipelineParams, WeightedRansacParams
 from xspec.registration.estimate import inlier_score, weighted_dlt
 from xspec.registration.extract import Keypoints, extract_keypoints
 from xspec.registration.match import Matches, soft_match
-from xspec.registration.ransac import weighted_ransac_batch
+from xspec.registration.ransac import ESTIMATORS, opencv_ransac_batch, weighted_ransac_batch
 
 
 @dataclass
@@ -52,6 +52,38 @@ class BatchEstimate:
     inliers: Tensor
 
 
+@dataclass
+class TargetSide:
+    """The target image's half of :func:`extract_and_match`, the same for every source matched
+    onto it (each rotation of a rotation search): its keypoints, heatmap and descriptor map.
+
+    Attributes:
+        keypoints: :class:`Keypoints` (B, M).
+        heatmap: (B, H, W) keypoint probability heatmap.
+        descriptors: (B, D, Hc, Wc) descriptor map.
+        size: (H, W) of the target image.
+    """
+
+    keypoints: Keypoints
+    heatmap: Tensor
+    descriptors: Tensor
+    size: tuple[int, int]
+
+
+def extract_target(
+    tgt_out: dict[str, Tensor], target_size: tuple[int, int], window: int = 8
+) -> TargetSide:
+    """The target's soft-argmax keypoints and heatmap (``tgt_out`` a network output dict)."""
+    target_size = (int(target_size[0]), int(target_size[1]))
+    _check_size(tgt_out, target_size)
+    heatmap = logits_to_heatmap(tgt_out["logits"])
+    # One heatmap for the keypoint scores and the matching without autograd; with it, two, so
+    # that the gradients sum as they always have (bit for bit).
+    shared = None if torch.is_grad_enabled() else heatmap
+    keypoints = extract_keypoints(tgt_out["logits"], tgt_out["descriptors"], window, shared)
+    return TargetSide(keypoints, heatmap, tgt_out["descriptors"], target_size)
+
+
 def extract_and_match(
     src_out: dict[str, Tensor],
     tgt_out: dict[str, Tensor],
@@ -59,6 +91,7 @@ def extract_and_match(
     temperature: float = 0.01,
     window: int = 8,
     target_size: tuple[int, int] | None = None,
+    target: TargetSide | None = None,
 ) -> tuple[Keypoints, Matches]:
     """Soft-argmax keypoints of both images and the pseudo-target of every source keypoint.
 
@@ -68,17 +101,21 @@ def extract_and_match(
         image_size: (H, W) = (8 Hc, 8 Wc) of the source.
         target_size: (H, W) of the target if it differs from the source's (a source rotated
             by 90°); None: ``image_size``.
+        target: :func:`extract_target` of ``tgt_out`` computed before (the same numbers);
+            None computes it.
 
     Returns:
         source :class:`Keypoints` (B, N) and their :class:`Matches` (B, N).
     """
     target_size = tuple(image_size) if target_size is None else tuple(target_size)
     _check_size(src_out, image_size)
-    _check_size(tgt_out, target_size)
+    if target is None:
+        target = extract_target(tgt_out, target_size, window)
+    elif target.size != target_size:
+        raise ValueError(f"registration: target of size {target.size}, expected {target_size}")
     src = extract_keypoints(src_out["logits"], src_out["descriptors"], window)
-    tgt = extract_keypoints(tgt_out["logits"], tgt_out["descriptors"], window)
-    heatmap_t = logits_to_heatmap(tgt_out["logits"])
-    matches = soft_match(src, tgt, heatmap_t, tgt_out["descriptors"], target_size, temperature)
+    t = target
+    matches = soft_match(src, t.keypoints, t.heatmap, t.descriptors, target_size, temperature)
     return src, matches
 
 
@@ -157,6 +194,8 @@ class WeightedPipeline:
         batch_hypotheses: RANSAC hypotheses solved at once.
         wide_threshold: threshold (pixels) of a first RANSAC whose inliers are the only matches
             the RANSAC at ``ransac_threshold`` samples; None: a single RANSAC (the paper's).
+        estimator: ``lo_ransac`` (the project's weighted LO-RANSAC) or one of OpenCV's,
+            ``opencv_ransac``, ``magsac``, ``prosac`` (:func:`opencv_ransac_batch`).
     """
 
     def __init__(
@@ -169,7 +208,10 @@ class WeightedPipeline:
         seed: int = 0,
         batch_hypotheses: int = 256,
         wide_threshold: float | None = None,
+        estimator: str = "lo_ransac",
     ) -> None:
+        if estimator not in ESTIMATORS:
+            raise ValueError(f"estimator {estimator!r} is not one of {ESTIMATORS}")
         self.temperature = temperature
         self.ransac_threshold = ransac_threshold
         self.confidence = confidence
@@ -178,6 +220,7 @@ class WeightedPipeline:
         self.seed = seed
         self.batch_hypotheses = batch_hypotheses
         self.wide_threshold = wide_threshold
+        self.estimator = estimator
 
     @classmethod
     def from_params(
@@ -187,7 +230,7 @@ class WeightedPipeline:
         r = ransac
         return cls(
             temperature, r.threshold, r.confidence, r.max_iters, window, r.seed,
-            wide_threshold=r.wide_threshold,
+            wide_threshold=r.wide_threshold, estimator=r.estimator,
         )  # fmt: skip
 
     @torch.no_grad()
@@ -197,11 +240,13 @@ class WeightedPipeline:
         tgt_out: dict[str, Tensor],
         image_size: tuple[int, int],
         target_size: tuple[int, int] | None = None,
+        target: TargetSide | None = None,
     ) -> BatchEstimate:
         """Estimate of the (B, 3, 3) source -> target homography, without ground truth.
-        ``image_size`` is the source's, ``target_size`` the target's if different."""
+        ``image_size`` is the source's, ``target_size`` the target's if different; ``target``
+        the target's :func:`extract_target` if computed before."""
         src, matches = extract_and_match(
-            src_out, tgt_out, image_size, self.temperature, self.window, target_size
+            src_out, tgt_out, image_size, self.temperature, self.window, target_size, target
         )
         return self.estimate(src, matches)
 
@@ -216,6 +261,10 @@ class WeightedPipeline:
         With ``wide_threshold`` a first RANSAC at that threshold runs on the same weights, and
         the one at ``ransac_threshold`` draws its samples from the first one's inliers only
         (where it found at least 4 with positive weight); it counts inliers on all matches.
+
+        OpenCV's estimators (``estimator`` other than ``lo_ransac``) see only the matches with
+        positive sampling weight, unweighted (PROSAC: the heaviest sampled first); their inliers
+        are counted on all matches (:func:`opencv_ransac_batch`).
         """
         scores = src.scores * matches.scores * matches.match_scores
         sampling = scores if sample_weights is None else sample_weights
@@ -245,7 +294,13 @@ class WeightedPipeline:
         threshold: float,
         fit: Tensor | None,
     ) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-        """:func:`weighted_ransac_batch` with this pipeline's settings at ``threshold``."""
+        """:func:`weighted_ransac_batch` (or, with one of OpenCV's estimators,
+        :func:`opencv_ransac_batch`) with this pipeline's settings at ``threshold``."""
+        if self.estimator != "lo_ransac":
+            return opencv_ransac_batch(
+                src.points, matches.points, sampling, threshold, self.confidence,
+                self.max_iters, self.seed, self.estimator,
+            )  # fmt: skip
         return weighted_ransac_batch(
             src.points,
             matches.points,

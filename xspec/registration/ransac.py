@@ -42,6 +42,13 @@ torch dispatch, and thread pools that wake for arrays of a few hundred numbers (
 machine, milliseconds per operation), cost more than the arithmetic. Tensors come in and go out
 on their device; the randomness comes from the torch generator (one 63-bit draw per call seeds
 numpy's PCG64).
+
+OpenCV's estimators (:func:`opencv_homography`, :func:`opencv_ransac_batch`) stand beside it as
+options of both pipelines (``estimator`` in ``RansacParams``): ``opencv_ransac``
+(``cv2.RANSAC`` with its Levenberg-Marquardt refinement, the classical pipeline's default),
+``magsac`` (MAGSAC++, ``cv2.USAC_MAGSAC``'s settings) and ``prosac`` (PROSAC, ``cv2.USAC_PROSAC``'s
+settings, the points sampled in descending order of a quality: descriptor similarity, or the
+sampling weights). ``lo_ransac`` is :func:`weighted_ransac` (the weighted pipeline's default).
 """
 
 from __future__ import annotations
@@ -51,6 +58,7 @@ import math
 from collections.abc import Iterator
 from typing import NamedTuple
 
+import cv2
 import numpy as np
 import torch
 from threadpoolctl import ThreadpoolController
@@ -69,6 +77,29 @@ LO_ITERS = 10  # most refits of one local optimisation
 MAX_DRAWS_PER_ITER = 20  # minimal samples drawn per allowed hypothesis, at most
 COLLINEAR_TOL = 1e-10  # |triplet determinant| in a normalised frame at or below which: collinear
 _SQRT2 = math.sqrt(2.0)
+
+ESTIMATORS = ("opencv_ransac", "lo_ransac", "magsac", "prosac")  # ``RansacParams.estimator``
+OPENCV_ESTIMATORS = ("opencv_ransac", "magsac", "prosac")
+# cv2.USAC_MAGSAC's and cv2.USAC_PROSAC's settings (OpenCV's usac ``setParameters``; the same
+# homographies and masks bit for bit as the flags at generator state 0, OpenCV 5.1, on 1000
+# matches at 30/60/80 % outliers), as UsacParams so that the seed reaches the generator: the
+# flags always start it at 0, and cv2.setRNGSeed does not reach USAC.
+_USAC = {
+    "magsac": {
+        "sampler": cv2.SAMPLING_UNIFORM,
+        "score": cv2.SCORE_METHOD_MAGSAC,
+        "loMethod": cv2.LOCAL_OPTIM_SIGMA,
+        "loSampleSize": 75,
+        "loIterations": 15,
+    },
+    "prosac": {
+        "sampler": cv2.SAMPLING_PROSAC,
+        "score": cv2.SCORE_METHOD_MSAC,
+        "loMethod": cv2.LOCAL_OPTIM_INNER_LO,
+        "loSampleSize": 12,
+        "loIterations": 15,
+    },
+}
 
 
 class RansacResult(NamedTuple):
@@ -776,4 +807,215 @@ def weighted_ransac_batch(
         torch.stack([r.inliers for r in results]),
         torch.tensor([r.ok for r in results], dtype=torch.bool, device=device),
         torch.tensor([r.iterations for r in results], dtype=torch.int64, device=device),
+    )
+
+
+# --- OpenCV's estimators ------------------------------------------------------------------------
+
+
+class HomographyResult(NamedTuple):
+    """Outcome of :func:`opencv_homography` and :func:`robust_homography`.
+
+    Attributes:
+        homography: (3, 3) float64 src -> dst, H[2, 2] = 1; None on failure.
+        inliers: (N,) bool, the estimator's inlier mask in the caller's order (all False on
+            failure).
+        reason: "" on success, else why it failed.
+    """
+
+    homography: np.ndarray | None
+    inliers: np.ndarray
+    reason: str
+
+
+def _usac_params(
+    estimator: str, threshold: float, confidence: float, max_iters: int, seed: int
+) -> cv2.UsacParams:
+    params = cv2.UsacParams()
+    for key, value in _USAC[estimator].items():
+        setattr(params, key, value)
+    params.threshold = float(threshold)
+    params.confidence = float(confidence)
+    params.maxIterations = int(max_iters)
+    params.randomGeneratorState = int(seed)
+    params.isParallel = False  # one thread: the result depends on the seed alone
+    return params
+
+
+def opencv_homography(
+    src: np.ndarray,
+    dst: np.ndarray,
+    estimator: str = "opencv_ransac",
+    threshold: float = 3.0,
+    confidence: float = 0.999,
+    max_iters: int = 2000,
+    seed: int | None = 0,
+    quality: np.ndarray | None = None,
+) -> HomographyResult:
+    """A homography by one of OpenCV's robust estimators (:data:`OPENCV_ESTIMATORS`).
+
+    ``opencv_ransac``: ``cv2.findHomography(..., cv2.RANSAC)`` with ``cv2.setRNGSeed(seed)``
+    right before (None leaves OpenCV's generator as it is) and its Levenberg-Marquardt refinement
+    on the inliers. (OpenCV 5.1's RANSAC does not draw from that generator: its result is the
+    same for every seed, and reproducible.) ``magsac`` / ``prosac``: USAC with
+    ``cv2.USAC_MAGSAC``'s / ``cv2.USAC_PROSAC``'s settings, its generator started at ``seed``
+    (None: 0), single-threaded. PROSAC draws its first samples from the points of highest
+    ``quality`` (None: the given order is the ranking).
+    A hard input (too few or degenerate points, no consensus) never raises: it is a failure
+    with a reason.
+
+    Args:
+        src, dst: (N, 2) finite points (x, y) in pixels.
+        estimator: one of :data:`OPENCV_ESTIMATORS`.
+        threshold: inlier threshold on the reprojection error, in pixels.
+        confidence: in (0, 1).
+        max_iters: most iterations.
+        seed: the generator's seed.
+        quality: (N,) higher first, for ``prosac`` (ties keep the given order).
+
+    Returns:
+        :class:`HomographyResult`.
+    """
+    if estimator not in OPENCV_ESTIMATORS:
+        raise ValueError(f"estimator {estimator!r} is not one of {OPENCV_ESTIMATORS}")
+    src = np.ascontiguousarray(np.asarray(src, np.float64).reshape(-1, 2))
+    dst = np.ascontiguousarray(np.asarray(dst, np.float64).reshape(-1, 2))
+    n = len(src)
+    none = np.zeros(n, dtype=bool)
+    if n < SAMPLE_SIZE:
+        return HomographyResult(None, none, f"fewer than {SAMPLE_SIZE} points ({n})")
+    order = None
+    if estimator == "prosac" and quality is not None:
+        order = np.argsort(-np.asarray(quality, np.float64), kind="stable")
+        src, dst = src[order], dst[order]
+    try:
+        if estimator == "opencv_ransac":
+            if seed is not None:
+                cv2.setRNGSeed(int(seed))
+            H, mask = cv2.findHomography(
+                src.reshape(-1, 1, 2),
+                dst.reshape(-1, 1, 2),
+                cv2.RANSAC,
+                ransacReprojThreshold=float(threshold),
+                maxIters=int(max_iters),
+                confidence=float(confidence),
+            )
+        else:
+            params = _usac_params(estimator, threshold, confidence, max_iters, seed or 0)
+            H, mask = cv2.findHomography(src, dst, params)
+    except cv2.error as err:  # degenerate input OpenCV refuses rather than fails on
+        return HomographyResult(None, none, f"findHomography failed: {err.err}")
+    if H is None or mask is None or np.size(H) != 9:
+        return HomographyResult(None, none, "RANSAC found no model")
+    H = np.asarray(H, np.float64).reshape(3, 3)
+    if not np.isfinite(H).all() or abs(H[2, 2]) < 1e-12 or abs(np.linalg.det(H)) < 1e-12:
+        return HomographyResult(None, none, "degenerate homography")
+    inliers = np.asarray(mask).reshape(-1).astype(bool)
+    if order is not None:
+        unpermuted = np.zeros(n, dtype=bool)
+        unpermuted[order] = inliers
+        inliers = unpermuted
+    return HomographyResult(H / H[2, 2], inliers, "")
+
+
+def robust_homography(
+    src: np.ndarray,
+    dst: np.ndarray,
+    estimator: str = "opencv_ransac",
+    threshold: float = 3.0,
+    confidence: float = 0.999,
+    max_iters: int = 2000,
+    seed: int | None = 0,
+    quality: np.ndarray | None = None,
+) -> HomographyResult:
+    """A homography from (N, 2), (N, 2) finite matched points by any of :data:`ESTIMATORS`:
+    :func:`opencv_homography`, or (``lo_ransac``) :func:`weighted_ransac` with uniform weights
+    (its model the DLT of its consensus set; generator seeded with ``seed``, None: 0). The
+    classical pipeline's estimate; ``quality`` (higher first) only orders PROSAC's samples."""
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator {estimator!r} is not one of {ESTIMATORS}")
+    if estimator != "lo_ransac":
+        return opencv_homography(
+            src, dst, estimator, threshold, confidence, max_iters, seed, quality
+        )
+    src_t = torch.from_numpy(np.asarray(src, np.float64).reshape(-1, 2))
+    dst_t = torch.from_numpy(np.asarray(dst, np.float64).reshape(-1, 2))
+    generator = torch.Generator().manual_seed(0 if seed is None else int(seed))
+    ones = torch.ones(len(src_t), dtype=torch.float64)
+    result = weighted_ransac(
+        src_t, dst_t, ones, float(threshold), float(confidence), int(max_iters), generator
+    )
+    none = np.zeros(len(src_t), dtype=bool)
+    if not result.ok:
+        return HomographyResult(None, none, "RANSAC found no model")
+    H = result.homography.numpy()
+    if not np.isfinite(H).all() or abs(np.linalg.det(H)) < 1e-12:
+        return HomographyResult(None, none, "degenerate homography")
+    return HomographyResult(H / H[2, 2], result.inliers.numpy(), "")
+
+
+def _inliers_np(hom: np.ndarray, pts: np.ndarray, threshold: float) -> np.ndarray:
+    """(3, 3), (N, 4) (x, y, u, v) -> (N,) bool, as :meth:`_Problem.inliers` counts, in pixels:
+    (x' - u w')^2 + (y' - v w')^2 < (t w')^2; False for a non-finite match."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        mapped = hom @ np.stack([pts[:, 0], pts[:, 1], np.ones(len(pts))])
+        w = mapped[2]
+        err = (mapped[0] - w * pts[:, 2]) ** 2 + (mapped[1] - w * pts[:, 3]) ** 2
+        return np.nan_to_num(err, nan=np.inf) < threshold**2 * (w * w)
+
+
+def opencv_ransac_batch(
+    src: Tensor,
+    dst: Tensor,
+    sample_weights: Tensor,
+    threshold_px: float = 3.0,
+    confidence: float = 0.999,
+    max_iters: int = 2000,
+    seed: int = 0,
+    estimator: str = "magsac",
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """:func:`weighted_ransac_batch`'s contract with one of OpenCV's estimators.
+
+    OpenCV's estimators do not weigh their samples: each pair's estimator sees the matches with
+    positive, finite sampling weight and finite points (PROSAC in descending order of the
+    weight, so the heaviest are sampled first), and the inliers returned are those of the
+    returned homography among all matches, at ``threshold_px`` (the same test as
+    :func:`weighted_ransac`'s). A pair with fewer than 4 such matches, or 4 inliers, fails.
+    The seed is each pair's own, so a pair's result does not depend on its position.
+
+    Args:
+        src, dst: (B, N, 2).
+        sample_weights: (B, N).
+        estimator: one of :data:`OPENCV_ESTIMATORS`.
+
+    Returns:
+        (B, 3, 3) homographies (identity where not ok), (B, N) bool inliers, (B,) bool ok, and
+        (B,) int64 zeros (OpenCV does not report its iterations).
+    """
+    batch, n = src.shape[:2]
+    device, dtype = src.device, src.dtype
+    homs = np.tile(np.eye(3), (batch, 1, 1))
+    inliers = np.zeros((batch, n), dtype=bool)
+    ok = np.zeros(batch, dtype=bool)
+    pts_all = torch.cat([src.detach(), dst.detach()], dim=-1).double().cpu().numpy()
+    weights_all = sample_weights.detach().double().cpu().numpy()
+    for b in range(batch):
+        pts = pts_all[b]
+        usable = np.flatnonzero(_usable(weights_all[b], np.isfinite(pts).all(axis=1)) > 0)
+        if len(usable) < SAMPLE_SIZE:
+            continue
+        result = opencv_homography(
+            pts[usable, :2], pts[usable, 2:], estimator, threshold_px, confidence, max_iters,
+            seed, quality=weights_all[b, usable],
+        )  # fmt: skip
+        if result.homography is None:
+            continue
+        found = _inliers_np(result.homography, pts, float(threshold_px))
+        if np.count_nonzero(found) >= SAMPLE_SIZE:
+            homs[b], inliers[b], ok[b] = result.homography, found, True
+    return (
+        torch.from_numpy(homs).to(device, dtype),
+        torch.from_numpy(inliers).to(device),
+        torch.from_numpy(ok).to(device),
+        torch.zeros(batch, dtype=torch.int64, device=device),
     )

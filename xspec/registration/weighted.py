@@ -12,11 +12,12 @@ fails a pair").
 from __future__ import annotations
 
 import numpy as np
+import torch
 
 from xspec.methods.base import Features
 from xspec.params import WeightedEvalParams
 from xspec.registration.interface import PIPELINES, Estimate
-from xspec.registration.pipelines import WeightedPipeline
+from xspec.registration.pipelines import TargetSide, WeightedPipeline, extract_target
 
 FAILED = "weighted RANSAC or DLT failed"
 
@@ -32,6 +33,16 @@ class Weighted:
     def __init__(self, settings: WeightedEvalParams | None = None) -> None:
         self.settings = s = settings or WeightedEvalParams()
         self.core = WeightedPipeline.from_params(s.temperature, s.window, s.ransac)
+        self._target: tuple[torch.Tensor, TargetSide] | None = None
+
+    def _target_side(self, dense: dict[str, torch.Tensor], size: tuple[int, int]) -> TargetSide:
+        """The target's keypoints and heatmap, kept for the next call on the same target (the
+        rotations of a rotation search register every rotated source onto one target)."""
+        logits = dense["logits"]
+        if self._target is None or self._target[0] is not logits:
+            with torch.no_grad():
+                self._target = (logits, extract_target(dense, size, self.settings.window))
+        return self._target[1]
 
     def __call__(self, source: Features, target: Features, image_size: tuple[int, int]) -> Estimate:
         """Dense maps of both images -> :class:`Estimate` over every soft match.
@@ -39,7 +50,9 @@ class Weighted:
         if source.dense is None or target.dense is None:
             raise ValueError("the weighted pipeline needs a learned method's dense maps")
         hc, wc = target.dense["logits"].shape[-2:]
-        est = self.core(source.dense, target.dense, image_size, (8 * hc, 8 * wc))
+        size = (8 * hc, 8 * wc)
+        side = self._target_side(target.dense, size)
+        est = self.core(source.dense, target.dense, image_size, size, side)
         ok = bool(est.ok[0])
         return Estimate(
             homography=est.homography[0].double().cpu().numpy() if ok else None,
