@@ -170,15 +170,23 @@ evaluate:
   source_spectrum: thermal
   max_pairs: null           # null: the whole test set
   fast_inference: true      # learned methods: BatchNorm folded into the convolutions, channels-last (false: as trained)
+  # bf16 autocast of the learned networks: off | native (AMX / AVX-512-BF16 CPUs, CUDA; fp32
+  # elsewhere) | always. off until measured on a native host: at most 1 of 48 test pairs may
+  # change at 10 px (issue 36's rule); this AVX2 EPYC has no native bf16, so it is not measured.
+  bf16: "off"
   homography: {perspective: 0.2, scaling: 0.2, rotation: 1.5708, translation_overflow: 0.05, patch_ratio: 0.85}
-  classical:                # OpenCV RANSAC + Levenberg-Marquardt on the inliers
+  classical:                # mutual nearest neighbours, a robust homography, refined on its inliers
     threshold: 3.0
     confidence: 0.999
     max_iters: 2000
     seed: 0
-    # opencv_ransac | lo_ransac | magsac | prosac (OpenCV's RANSAC, the project's LO-RANSAC,
-    # OpenCV's USAC MAGSAC++ and PROSAC): benchmarks/estimator_stress.py
-    estimator: opencv_ransac
+    # opencv_ransac | lo_ransac | magsac | prosac (OpenCV's RANSAC + LM, the project's
+    # LO-RANSAC, OpenCV's USAC MAGSAC++ and PROSAC). magsac, chosen on 32 validation pairs by
+    # the rule in runs/estimator_validation/decision_rule.txt: successes at 10 px summed over
+    # the 13 classical methods 30 (opencv_ransac) -> 42 (magsac) / 43 (prosac), no method
+    # worse by Holm-corrected exact McNemar; of the two, magsac is the faster in
+    # benchmarks/estimator_stress.py (N 1000, 80 % outliers: 1.17 ms, prosac 2.25, opencv 29.5).
+    estimator: magsac
   weighted:
     # Soft matching at test time: tau 0.001, not training's 0.01. With 5120 keypoints per
     # 512x640 image (1200 per training crop) the softmax at 0.01 leaves mass on many targets,

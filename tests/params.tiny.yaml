@@ -66,12 +66,12 @@ evaluate:
   max_pairs: null           # null: the whole test set
   fast_inference: true
   homography: {perspective: 0.2, scaling: 0.2, rotation: 1.5708, translation_overflow: 0.05, patch_ratio: 0.85}
-  classical:                # OpenCV RANSAC + Levenberg-Marquardt on the inliers
+  classical:                # mutual nearest neighbours, MAGSAC++ (as params.yaml)
     threshold: 3.0
     confidence: 0.999
     max_iters: 2000
     seed: 0
-    estimator: opencv_ransac
+    estimator: magsac
   weighted:
     temperature: 0.01
     window: 8

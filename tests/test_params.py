@@ -6,7 +6,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from xspec.params import Params, ParamsError, load_params, read_yaml, validate_params
+from xspec.params import Params, ParamsError, RansacParams, load_params, read_yaml, validate_params
 
 from .conftest import ROOT
 
@@ -409,10 +409,12 @@ class TestEstimator:
             load_params(_write(tmp_path, raw))
         return str(info.value)
 
-    def test_defaults_are_todays_estimators(self) -> None:
+    def test_defaults_are_the_validated_estimators(self) -> None:
+        # classical: MAGSAC++ by runs/estimator_validation (params.yaml's comment says how).
+        assert RansacParams().estimator == "magsac"
         for name in ("params.yaml", "tests/params.tiny.yaml"):
             params = load_params(ROOT / name)
-            assert params.evaluate.classical.estimator == "opencv_ransac"
+            assert params.evaluate.classical.estimator == "magsac"
             assert params.evaluate.weighted.ransac.estimator == "lo_ransac"
             assert params.finetune.validation.ransac.estimator == "lo_ransac"
 

@@ -441,17 +441,18 @@ Estimator = Literal["opencv_ransac", "lo_ransac", "magsac", "prosac"]
 class RansacParams(Section):
     """A RANSAC at test time: ``evaluate.classical`` (OpenCV's) and ``evaluate.weighted.ransac``.
 
-    ``estimator``: ``opencv_ransac`` (``cv2.RANSAC`` and Levenberg-Marquardt, the classical
-    pipeline's default), ``lo_ransac`` (the project's, the weighted pipeline's default),
-    ``magsac`` (OpenCV's MAGSAC++) or ``prosac`` (OpenCV's PROSAC, sampling the best matches
-    first: smallest descriptor distance, or largest sampling weight).
+    ``estimator``: ``opencv_ransac`` (``cv2.RANSAC`` and Levenberg-Marquardt), ``lo_ransac``
+    (the project's, the weighted pipeline's default), ``magsac`` (OpenCV's MAGSAC++, the
+    classical pipeline's default, chosen on validation pairs: params.yaml says how) or
+    ``prosac`` (OpenCV's PROSAC, sampling the best matches first: smallest descriptor
+    distance, or largest sampling weight).
     """
 
     threshold: Annotated[float, Field(gt=0.0)] = 3.0  # pixels, inlier reprojection error
     confidence: Annotated[float, Field(gt=0.0, lt=1.0)] = 0.999
     max_iters: Annotated[int, Field(gt=0, le=1_000_000)] = 2000
     seed: Seed = 0
-    estimator: Estimator = "opencv_ransac"
+    estimator: Estimator = "magsac"
 
 
 class WeightedRansacParams(RansacParams):
@@ -616,6 +617,10 @@ class EvalThresholds(Section):
     repeatability_px: Annotated[float, Field(gt=0.0)] = 3.0  # a repeated keypoint
 
 
+# bf16 autocast of the learned networks at test time (xspec.model.precision).
+Bf16Mode = Literal["off", "native", "always"]
+
+
 class EvaluateParams(Section):
     """The test protocol and every method evaluated on it (stages predict@<method>, score)."""
 
@@ -624,6 +629,9 @@ class EvaluateParams(Section):
     max_pairs: PositiveInt | None = None  # None: the whole test set
     # Learned methods run the network with BatchNorms folded, channels-last (xspec.model.fold).
     fast_inference: bool = True
+    # bf16 autocast of the learned networks: off, native (where the CPU or GPU computes bf16
+    # natively, fp32 elsewhere) or always (xspec.model.precision).
+    bf16: Bf16Mode = "off"
     homography: HomographyParams = HomographyParams()
     classical: RansacParams = RansacParams()
     weighted: WeightedEvalParams = WeightedEvalParams()
