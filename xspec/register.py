@@ -286,6 +286,7 @@ class MethodSpec:
     name: str
     spec: EvaluateMethod
     fast: bool
+    bf16: str = "off"  # evaluate.bf16
 
     @property
     def kind(self) -> str:
@@ -297,7 +298,7 @@ class MethodSpec:
 
     def build(self) -> FeatureMethod:
         """The feature method (loads a checkpoint), as the predict stage builds it."""
-        return build_method(self.name, self.spec, self.fast)
+        return build_method(self.name, self.spec, self.fast, self.bf16)
 
 
 def resolve_method(method: str, params: EvaluateParams) -> MethodSpec:
@@ -308,9 +309,9 @@ def resolve_method(method: str, params: EvaluateParams) -> MethodSpec:
     if method.endswith((".pt", ".ckpt")) or "/" in method or Path(method).is_file():
         path = Path(method)
         spec = EvaluateMethod(kind="learned", source=str(path), pipelines=["classical"])
-        return MethodSpec(path.stem, spec, fast)
+        return MethodSpec(path.stem, spec, fast, params.bf16)
     if method in params.methods:
-        return MethodSpec(method, params.methods[method], fast)
+        return MethodSpec(method, params.methods[method], fast, params.bf16)
     baselines = [m for m in METHODS.names() if not method_context(m, m, "", fast)]
     if method in baselines:
         spec = EvaluateMethod(kind=method, source="", pipelines=["classical"])

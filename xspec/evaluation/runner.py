@@ -40,7 +40,7 @@ def predict_method(
     out = Path(out_dir) / FILE
     pipelines = build_pipelines(spec.pipelines, evaluate)
     try:
-        method = build_method(name, spec, evaluate.fast_inference)
+        method = build_method(name, spec, evaluate.fast_inference, evaluate.bf16)
     except MethodNotRun as err:
         write_predictions(out, name, spec.kind, spec.pipelines, [], not_run=str(err))
         return MethodRun(out, 0, str(err))

@@ -22,7 +22,7 @@ from xspec.registration.interface import pipeline_settings
 
 # The keys of ``evaluate`` that every method's predictions read (the protocol pairs and the
 # network's inference path); ``thresholds`` is the score stage's.
-PROTOCOL = ("seed", "source_spectrum", "max_pairs", "homography", "fast_inference")
+PROTOCOL = ("seed", "source_spectrum", "max_pairs", "homography", "fast_inference", "bf16")
 
 
 def method_settings(name: str, evaluate: EvaluateParams) -> dict[str, Any]:

@@ -31,12 +31,14 @@ from xspec.model.network import (
     sample_descriptors,
     to_channels_last,
 )
+from xspec.model.precision import Bf16Mode, inference_autocast, uses_bf16
 from xspec.model.xfeat import XFeatBackbone
 
 
-# checkpoint, name and fast come from the method's source, its name and evaluate.fast_inference.
+# checkpoint, name, fast and bf16 come from the method's source, its name and evaluate's
+# fast_inference and bf16.
 @METHODS.register(
-    "learned", settings=LearnedSettings, dense=True, context=("checkpoint", "name", "fast")
+    "learned", settings=LearnedSettings, dense=True, context=("checkpoint", "name", "fast", "bf16")
 )
 class Learned:
     """A MultiPoint checkpoint as a feature method.
@@ -54,6 +56,9 @@ class Learned:
         fast: run the inference copy of the network with its BatchNorms folded into the
             convolutions, in channels-last memory (:mod:`xspec.model.fold`); the same function
             up to float rounding. False runs the checkpoint's network as it is.
+        bf16: ``evaluate.bf16``: run the network under bf16 autocast where ``device`` computes
+            bf16 natively ("native"), everywhere ("always") or nowhere ("off",
+            :mod:`xspec.model.precision`); its outputs are cast back to float32.
 
     Raises:
         CheckpointError (a UserError): the checkpoint is missing or not a MultiPoint checkpoint.
@@ -70,6 +75,7 @@ class Learned:
         device: str = "cpu",
         name: str = "learned",
         fast: bool = True,
+        bf16: Bf16Mode = "off",
     ) -> None:
         check_detection(threshold, nms_radius, border, "learned")
         self.threshold, self.nms_radius, self.border = float(threshold), nms_radius, border
@@ -87,6 +93,8 @@ class Learned:
             model = fold_batchnorm(model)
         self.model = to_channels_last(model) if self.fast else model
         self.name = name
+        self.bf16 = uses_bf16(bf16, self.device)
+        self._autocast = lambda: inference_autocast(bf16, self.device)
 
     def __call__(self, image: np.ndarray) -> Features:
         """(H, W) float32 in [0, 1], H and W multiples of 8 -> Features with (N, D) float32
@@ -103,7 +111,10 @@ class Learned:
         if self.fast:
             tensor = tensor.contiguous(memory_format=torch.channels_last)
         with torch.inference_mode():
-            out = self.model(tensor)
+            with self._autocast():
+                out = self.model(tensor)
+            if self.bf16:
+                out = {k: v.float() for k, v in out.items()}
             heatmap = logits_to_heatmap(out["logits"])[0]
             if self.reliability:
                 heatmap = (

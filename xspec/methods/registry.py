@@ -98,10 +98,11 @@ class XFeatSettings(Settings):
 
 
 METHODS: Registry[FeatureMethod] = Registry("feature method", "xspec.methods")
-# checkpoint, name and fast come from the method's source, its name and evaluate.fast_inference.
+# checkpoint, name, fast and bf16 come from the method's source, its name and evaluate's
+# fast_inference and bf16.
 METHODS.declare(
     "learned", "xspec.methods.learned", LearnedSettings, dense=True,
-    context=("checkpoint", "name", "fast"),
+    context=("checkpoint", "name", "fast", "bf16"),
 )  # fmt: skip
 METHODS.declare("lghd", "xspec.methods.lghd", LghdSettings)
 METHODS.declare("orb", "xspec.methods.orb", OrbSettings)
@@ -130,19 +131,23 @@ def is_dense(kind: str) -> bool:
     return bool(METHODS.get(kind).traits.get("dense", False))
 
 
-def method_context(kind: str, name: str, source: str | Path, fast: bool) -> dict[str, Any]:
+def method_context(
+    kind: str, name: str, source: str | Path, fast: bool, bf16: str = "off"
+) -> dict[str, Any]:
     """The context arguments method ``kind`` takes: a learned method's checkpoint (its
-    ``source``), its ``name`` in results and whether it runs the fast inference copy."""
-    known = {"checkpoint": source, "name": name, "fast": fast}
+    ``source``), its ``name`` in results, whether it runs the fast inference copy and its bf16
+    mode (``evaluate.bf16``)."""
+    known = {"checkpoint": source, "name": name, "fast": fast, "bf16": bf16}
     return {k: known[k] for k in METHODS.get(kind).traits.get("context", ())}
 
 
-def build_method(name: str, spec: EvaluateMethod, fast: bool) -> FeatureMethod:
-    """The method ``name`` of ``evaluate.methods`` as the predict stage builds it.
+def build_method(name: str, spec: EvaluateMethod, fast: bool, bf16: str = "off") -> FeatureMethod:
+    """The method ``name`` of ``evaluate.methods`` as the predict stage builds it (``fast``:
+    ``evaluate.fast_inference``; ``bf16``: ``evaluate.bf16``).
 
     Raises:
         UserError: bad options; MethodNotRun: the method cannot run here.
     """
     return METHODS.build(
-        spec.kind, spec.options, **method_context(spec.kind, name, spec.source, fast)
+        spec.kind, spec.options, **method_context(spec.kind, name, spec.source, fast, bf16)
     )
