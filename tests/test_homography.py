@@ -12,6 +12,7 @@ from xspec.data.homography import (
     sample_homography,
     sample_patch,
     warp_image,
+    warp_pixels,
 )
 from xspec.geometry import transform_points_np
 from xspec.params import HomographyParams
@@ -208,6 +209,15 @@ class TestWarpImage:
             expected = transform_points_np(H, source_xy[None])[0]
             assert np.linalg.norm(centroid(out) - expected) < 1.0
             assert valid[round(expected[1]), round(expected[0])]
+
+    @pytest.mark.parametrize("reflect", [True, False])
+    def test_warp_pixels_is_warp_image_without_its_mask(self, reflect):
+        image = np.random.default_rng(1).random((H_, W_)).astype(np.float32)
+        H = sample_homography(np.random.default_rng(6), H_, W_)
+        out = warp_pixels(image, H, (H_, W_), border_reflect=reflect)
+        full, _ = warp_image(image, H, (H_, W_), border_reflect=reflect)
+        np.testing.assert_array_equal(out, full)
+        assert out.dtype == np.float32
 
     def test_valid_mask_matches_inverse_mapping(self):
         H = sample_homography(np.random.default_rng(5), H_, W_)

@@ -208,6 +208,18 @@ def points_inside(points: np.ndarray, shape: tuple[int, int], margin: float = 0.
     return ok.all(axis=1)
 
 
+def warp_pixels(
+    image: np.ndarray, H: np.ndarray, out_shape: tuple[int, int], *, border_reflect: bool = True
+) -> np.ndarray:
+    """:func:`warp_image`'s (H, W) float32 target image alone, without its valid mask (whose
+    float64 inverse mapping of every pixel costs some 40 times the warp at 512 x 640)."""
+    h, w = out_shape
+    border = cv2.BORDER_REFLECT_101 if border_reflect else cv2.BORDER_CONSTANT
+    return cv2.warpPerspective(
+        np.asarray(image, dtype=np.float32), H, (w, h), flags=cv2.INTER_LINEAR, borderMode=border
+    )
+
+
 def warp_image(
     image: np.ndarray,
     H: np.ndarray,
@@ -229,10 +241,7 @@ def warp_image(
         centre maps (by ``H^-1``) into the source image area, i.e. onto a source pixel.
     """
     h, w = out_shape
-    border = cv2.BORDER_REFLECT_101 if border_reflect else cv2.BORDER_CONSTANT
-    warped = cv2.warpPerspective(
-        np.asarray(image, dtype=np.float32), H, (w, h), flags=cv2.INTER_LINEAR, borderMode=border
-    )
+    warped = warp_pixels(image, H, out_shape, border_reflect=border_reflect)
     ys, xs = np.mgrid[0:h, 0:w]
     grid = np.stack([xs.ravel(), ys.ravel()], axis=1).astype(np.float64)
     inverse = np.linalg.inv(H)

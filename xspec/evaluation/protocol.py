@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from xspec.data.hdf5 import ImagePair, iter_pairs, read_pair
-from xspec.data.homography import sample_homography, warp_image
+from xspec.data.homography import sample_homography, warp_pixels
 from xspec.data.split import Subset
 from xspec.params import EvaluateParams
 
@@ -50,7 +50,7 @@ def warped_pair(pair: ImagePair, homography: np.ndarray, source_spectrum: str) -
         source, other = pair.thermal, pair.optical
     else:
         source, other = pair.optical, pair.thermal
-    target, _ = warp_image(other, homography, other.shape)
+    target = warp_pixels(other, homography, other.shape)
     flight = str(pair.attrs.get("flight", ""))
     return ProtocolPair(pair.key, flight, source, other, target.astype(np.float32), homography)
 
