@@ -24,8 +24,10 @@ from __future__ import annotations
 
 import numpy as np
 import torch
-from kornia.geometry.conversions import convert_points_to_homogeneous, normal_transform_pixel
 from torch import Tensor
+
+# kornia is imported where it is called: the import takes ~0.2 s, which a stage then pays at
+# its first call, not at start-up.
 
 # --- corners -------------------------------------------------------------------------------
 
@@ -79,6 +81,8 @@ def apply_homography(homography: Tensor, points: Tensor) -> Tensor:
         product (the RANSAC's scoring layout, returned as a transposed view); otherwise the
         batched product of (x, y, 1) with H^T.
     """
+    from kornia.geometry.conversions import convert_points_to_homogeneous
+
     lifted = convert_points_to_homogeneous(points)
     if points.ndim == 2 and homography.ndim == 3:
         k = homography.shape[0]
@@ -144,6 +148,8 @@ def transform_points_np(homography: np.ndarray, points: np.ndarray) -> np.ndarra
 def normalization_matrix(image_size: tuple[int, int], like: Tensor) -> Tensor:
     """(3, 3) T with T (x, y, 1) = ((2x + 1) / W - 1, (2y + 1) / H - 1, 1), in the dtype and on
     the device of ``like`` (kornia's ``normal_transform_pixel`` with ``align_corners=False``)."""
+    from kornia.geometry.conversions import normal_transform_pixel
+
     height, width = image_size
     return normal_transform_pixel(
         height, width, device=like.device, dtype=like.dtype, align_corners=False
@@ -223,6 +229,8 @@ def mean_corner_error(
     Returns:
         (B,) float64.
     """
+    from kornia.geometry.conversions import convert_points_to_homogeneous
+
     est, gt = estimate.double(), truth.double()
     corners = image_corners(image_size, dtype=est.dtype, device=est.device)
     homogeneous = convert_points_to_homogeneous(corners)  # (4, 3)
