@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from xspec.atomic import write_text
 from xspec.data.hdf5 import DatasetError, check_image_file, check_label_ranges, list_keys
 from xspec.digest import file_digest
 from xspec.params import DataParams, SplitParams
@@ -139,12 +140,10 @@ def _check_sizes(
 
 
 def write_split(split: Split, path: str | Path) -> None:
-    """Write the manifest atomically (a reader never sees half a file)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(asdict(split), indent=1) + "\n")
-    os.replace(tmp, path)
+    """Write the manifest atomically (a reader never sees half a file; a full disk keeps the
+    earlier one and says so in one line)."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    write_text(path, json.dumps(asdict(split), indent=1) + "\n")
 
 
 def read_split(path: str | Path) -> Split:

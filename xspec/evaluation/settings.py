@@ -16,6 +16,7 @@ import json
 from pathlib import Path
 from typing import Any
 
+from xspec.atomic import write_text
 from xspec.errors import UserError
 from xspec.params import EvaluateParams
 from xspec.registration.interface import pipeline_settings
@@ -52,7 +53,7 @@ def write_settings(evaluate: EvaluateParams, out_dir: str | Path) -> list[Path]:
     paths = []
     for name in evaluate.methods:
         path = out / f"{name}.json"
-        path.write_text(settings_text(name, evaluate))
+        write_text(path, settings_text(name, evaluate))
         paths.append(path)
     return paths
 
