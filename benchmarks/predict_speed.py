@@ -25,7 +25,8 @@ once untimed first (lazy initialisation), then every pair is timed:
 
 The parts add up to the total by construction; the ratio is the total over the forward part.
 ``--old DIR`` first runs the same measurement in a subprocess on the code of DIR (e.g. a ``git
-worktree`` of the previous commit), prints both tables, a before/after table and, per kind,
+worktree`` of the previous commit) with DIR's own ``params.yaml`` (``--old-params`` another),
+prints both tables, a before/after table and, per kind,
 whether the two predictions files agree (keypoints, matches, inliers, homographies, successes at
 every ``evaluate.thresholds.success_px``). The last line is ``worst predict/forward ratio R
 (method M)`` of this code, over the kinds with a target (SIFT/ORB 1.5, the networks 2.0).
@@ -381,6 +382,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--kinds", nargs="+", default=list(KINDS), choices=list(KINDS))
     parser.add_argument("--checkpoint", help="our network (default: XFeat's packaged weights)")
     parser.add_argument("--old", help="also measure the code of this folder (before/after)")
+    parser.add_argument(
+        "--old-params",
+        help="the params of the --old run (default: the --old folder's params.yaml if it has "
+        "one, so that the old code runs with its own defaults; else --params)",
+    )
     parser.add_argument("--out", help="folder of the predictions files (default: a temp folder)")
     parser.add_argument("--json", help="write the measurements to this file")
     args = parser.parse_args(argv)
@@ -389,8 +395,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         old = None
         if args.old:
             old_json = out / "old.json"
+            own = Path(args.old) / "params.yaml"
+            old_params = args.old_params or (str(own) if own.is_file() else args.params)
             command = [sys.executable, __file__, "--pairs", str(args.pairs), "--split",
-                       args.split, "--params", args.params, "--out", str(out / "old"),
+                       args.split, "--params", old_params, "--out", str(out / "old"),
                        "--json", str(old_json), "--kinds", *args.kinds]  # fmt: skip
             if args.checkpoint:
                 command += ["--checkpoint", args.checkpoint]
