@@ -26,6 +26,7 @@ stages:
     deps:
       - stages/split.py
       - xspec/__init__.py
+      - xspec/atomic.py
       - xspec/data/__init__.py
       - xspec/data/hdf5.py
       - xspec/data/split.py
@@ -207,6 +208,7 @@ stages:
       - xspec/model/fold.py
       - xspec/model/io.py
       - xspec/model/network.py
+      - xspec/model/precision.py
       - xspec/model/xfeat.py
       - xspec/params.py
       - xspec/registration
@@ -214,6 +216,7 @@ stages:
     params:
       - evaluate.seed
       - evaluate.fast_inference
+      - evaluate.bf16
       - evaluate.source_spectrum
       - evaluate.max_pairs
       - evaluate.homography
@@ -254,6 +257,7 @@ stages:
         - xspec/model/fold.py
         - xspec/model/io.py
         - xspec/model/network.py
+        - xspec/model/precision.py
         - xspec/model/xfeat.py
         - xspec/params.py
         - xspec/registration
@@ -295,6 +299,7 @@ stages:
       - xspec/model/fold.py
       - xspec/model/io.py
       - xspec/model/network.py
+      - xspec/model/precision.py
       - xspec/model/xfeat.py
       - xspec/params.py
       - xspec/registration
@@ -339,6 +344,7 @@ stages:
       - xspec/model/fold.py
       - xspec/model/io.py
       - xspec/model/network.py
+      - xspec/model/precision.py
       - xspec/model/xfeat.py
       - xspec/params.py
       - xspec/registration
@@ -352,6 +358,7 @@ stages:
       - synthesize.width
       - evaluate.seed
       - evaluate.fast_inference
+      - evaluate.bf16
       - evaluate.source_spectrum
       - evaluate.max_pairs
       - evaluate.homography
@@ -391,6 +398,7 @@ stages:
       - xspec/model/fold.py
       - xspec/model/io.py
       - xspec/model/network.py
+      - xspec/model/precision.py
       - xspec/model/xfeat.py
       - xspec/params.py
       - xspec/registration
@@ -441,6 +449,7 @@ stages:
       - xspec/model/fold.py
       - xspec/model/io.py
       - xspec/model/network.py
+      - xspec/model/precision.py
       - xspec/model/xfeat.py
       - xspec/params.py
       - xspec/registration

@@ -28,9 +28,11 @@ Per estimator and outlier share: failures (no estimate, or a mean corner error, 
 ACE in source pixels, above ``--fail-px``, 10 px), the CPU time of one call
 (``time.process_time``: every thread of the process; median and 90th percentile) and the
 median corner error of the successes. The last
-lines are the verdicts of each classical estimator against MAGSAC++ (the issue's criterion:
-CPU time at most 1.5x MAGSAC++'s in every regime and no more failures in any), the last one
-for ``--default`` (the classical pipeline's ``estimator`` in ``--params``).
+lines are the verdicts against MAGSAC++ (the issue's criterion: CPU time at most 1.5x
+MAGSAC++'s in every regime and no more failures in any): first the weighted pipeline's
+``estimator`` in ``--params`` against ``weighted:magsac``, then each classical estimator against
+``magsac``, the last one ``--default`` (the classical pipeline's ``estimator`` in
+``--params``; MAGSAC++ itself, 1.00x, when it is the default).
 
 Measures and prints; asserts nothing. Run it alone on the machine: the times are CPU times,
 but a busy machine still slows them (caches, frequency).
@@ -142,16 +144,16 @@ def run(args: argparse.Namespace) -> dict[str, dict[str, dict[str, float]]]:
     return results
 
 
-def verdict(results: dict, name: str) -> tuple[bool, str]:
-    """Whether ``name`` is within TIME_RATIO of MAGSAC++'s CPU time in every regime with no
-    more failures in any, and the line that says so."""
-    ref = results[REFERENCE]
+def verdict(results: dict, name: str, reference: str = REFERENCE) -> tuple[bool, str]:
+    """Whether ``name`` is within TIME_RATIO of ``reference``'s (MAGSAC++'s) CPU time in every
+    regime with no more failures in any, and the line that says so."""
+    ref = results[reference]
     ratios = [results[name][s]["cpu_ms"] / ref[s]["cpu_ms"] for s in ref]
     fails = [(results[name][s]["failures"], ref[s]["failures"]) for s in ref]
     ok = all(r <= TIME_RATIO for r in ratios) and all(a <= b for a, b in fails)
     shares = "/".join(f"{100 * float(s):g}" for s in ref)
     line = (
-        f"verdict: {name} vs {REFERENCE} at {shares} % outliers: CPU time "
+        f"verdict: {name} vs {reference} at {shares} % outliers: CPU time "
         + "/".join(f"{r:.2f}x" for r in ratios)
         + f" (bound {TIME_RATIO}x), failures "
         + "/".join(f"{a} vs {b}" for a, b in fails)
@@ -160,10 +162,12 @@ def verdict(results: dict, name: str) -> tuple[bool, str]:
     return ok, line
 
 
-def default_estimator(params: str) -> str:
+def default_estimators(params: str) -> tuple[str, str]:
+    """The classical and the weighted pipeline's ``estimator`` in ``params``."""
     from xspec.params import load_params
 
-    return load_params(params).evaluate.classical.estimator
+    evaluate = load_params(params).evaluate
+    return evaluate.classical.estimator, evaluate.weighted.ransac.estimator
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -181,7 +185,8 @@ def main(argv: list[str] | None = None) -> None:
     )  # fmt: skip
     parser.add_argument("--json", type=Path, default=None, help="also write the results here")
     args = parser.parse_args(argv)
-    default = args.default or default_estimator(args.params)
+    classical, weighted = default_estimators(args.params)
+    default = args.default or classical
     torch.set_num_threads(1)
     results = run(args)
     print(
@@ -203,6 +208,7 @@ def main(argv: list[str] | None = None) -> None:
             )
     if args.json is not None:
         args.json.write_text(json.dumps({"default": default, "results": results}, indent=1))
+    print(verdict(results, f"weighted:{weighted}", f"weighted:{REFERENCE}")[1])
     for name in [e for e in CLASSICAL if e not in (REFERENCE, default)] + [default]:
         print(verdict(results, name)[1])
 

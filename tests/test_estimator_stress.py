@@ -27,12 +27,21 @@ def test_stress_benchmark_runs_and_reports(tmp_path: Path) -> None:
     assert [(r[0][2:], r[1]) for r in rows] == [(n, s) for n in names for s in ("30 %", "80 %")]
     assert all(r[2].endswith("/2") for r in rows)
     verdicts = [line for line in lines if line.startswith("verdict: ")]
-    # every classical estimator but MAGSAC++ judged, the params' default last
-    assert len(verdicts) == 3 and lines[-1] == verdicts[-1]
-    assert verdicts[-1].startswith("verdict: opencv_ransac vs magsac at 30/80 % outliers")
-    assert verdicts[-1].endswith(("-> PASS", "-> FAIL"))
+    # the weighted default against weighted MAGSAC++, every classical estimator but MAGSAC++,
+    # then the params' classical default (MAGSAC++ itself) last
+    assert len(verdicts) == 5 and lines[-1] == verdicts[-1]
+    assert verdicts[0].startswith("verdict: weighted:lo_ransac vs weighted:magsac at 30/80 %")
+    assert [v.split(" vs ")[0] for v in verdicts[1:]] == [
+        "verdict: lo_ransac",
+        "verdict: opencv_ransac",
+        "verdict: prosac",
+        "verdict: magsac",
+    ]
+    assert verdicts[-1].startswith("verdict: magsac vs magsac at 30/80 % outliers: CPU time 1.00x")
+    assert verdicts[-1].endswith("-> PASS")  # the same calls, failures equal
+    assert all(v.endswith(("-> PASS", "-> FAIL")) for v in verdicts)
     saved = json.loads(out.read_text())
-    assert saved["default"] == "opencv_ransac" and set(saved["results"]) == set(names)
+    assert saved["default"] == "magsac" and set(saved["results"]) == set(names)
     cell = saved["results"]["magsac"]["0.8"]
     assert set(cell) == {"trials", "failures", "cpu_ms", "cpu_ms_p90", "ace_px"}
     assert cell["trials"] == 2
