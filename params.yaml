@@ -204,8 +204,13 @@ evaluate:
     # 34 -> 42 successes of 128 at 10 px (11 gained, 3 lost; 60 held-out pairs: 55 -> 72 of
     # 240), for 1-45 % more registration time per pair; 12 and 48 px give 41 and 43 (README,
     # "Why the weighted pipeline fails a pair").
-    # estimator: lo_ransac (weighted sampling), or OpenCV's opencv_ransac | magsac | prosac.
-    ransac: {threshold: 6.0, confidence: 0.999, max_iters: 2000, seed: 0, wide_threshold: 24.0, estimator: lo_ransac}
+    # estimator: prosac (OpenCV's USAC PROSAC, sampling the largest s_K s_K s_M first), chosen
+    # on 32 validation pairs by runs/estimator_validation/decision_rule.txt: successes at 10 px
+    # over the 13 weighted methods 82 (lo_ransac, the project's weighted-sampling LO-RANSAC) ->
+    # 84 (prosac) / 70 (magsac, unweighted), no method worse by Holm-corrected exact McNemar;
+    # stress benchmark CPU time 0.71 / 0.69 / 1.93x MAGSAC++'s at 30 / 60 / 80 % outliers
+    # (lo_ransac 1.54 / 3.93 / 9.87x). Fine-tuning's validation keeps lo_ransac.
+    ransac: {threshold: 6.0, confidence: 0.999, max_iters: 2000, seed: 0, wide_threshold: 24.0, estimator: prosac}
   thresholds:
     success_px: [2.0, 5.0, 10.0, 25.0]
     correct_px: 3.0

@@ -75,7 +75,7 @@ evaluate:
   weighted:
     temperature: 0.01
     window: 8
-    ransac: {threshold: 6.0, confidence: 0.999, max_iters: 2000, seed: 0, estimator: lo_ransac}  # 3 px at 240x320, scaled x2 to 512x640
+    ransac: {threshold: 6.0, confidence: 0.999, max_iters: 2000, seed: 0, estimator: prosac}  # 3 px at 240x320, scaled x2 to 512x640
   thresholds:
     success_px: [2.0, 5.0, 10.0, 25.0]
     correct_px: 3.0

@@ -30,7 +30,7 @@ def test_stress_benchmark_runs_and_reports(tmp_path: Path) -> None:
     # the weighted default against weighted MAGSAC++, every classical estimator but MAGSAC++,
     # then the params' classical default (MAGSAC++ itself) last
     assert len(verdicts) == 5 and lines[-1] == verdicts[-1]
-    assert verdicts[0].startswith("verdict: weighted:lo_ransac vs weighted:magsac at 30/80 %")
+    assert verdicts[0].startswith("verdict: weighted:prosac vs weighted:magsac at 30/80 %")
     assert [v.split(" vs ")[0] for v in verdicts[1:]] == [
         "verdict: lo_ransac",
         "verdict: opencv_ransac",

@@ -6,7 +6,16 @@ from pathlib import Path
 import pytest
 import yaml
 
-from xspec.params import Params, ParamsError, RansacParams, load_params, read_yaml, validate_params
+from xspec.params import (
+    Params,
+    ParamsError,
+    RansacParams,
+    ValidationParams,
+    WeightedEvalParams,
+    load_params,
+    read_yaml,
+    validate_params,
+)
 
 from .conftest import ROOT
 
@@ -410,12 +419,15 @@ class TestEstimator:
         return str(info.value)
 
     def test_defaults_are_the_validated_estimators(self) -> None:
-        # classical: MAGSAC++ by runs/estimator_validation (params.yaml's comment says how).
+        # MAGSAC++ (classical) and PROSAC (weighted at test time) by runs/estimator_validation
+        # (params.yaml's comments say how); fine-tuning's validation keeps the LO-RANSAC.
         assert RansacParams().estimator == "magsac"
+        assert WeightedEvalParams().ransac.estimator == "prosac"
+        assert ValidationParams().ransac.estimator == "lo_ransac"
         for name in ("params.yaml", "tests/params.tiny.yaml"):
             params = load_params(ROOT / name)
             assert params.evaluate.classical.estimator == "magsac"
-            assert params.evaluate.weighted.ransac.estimator == "lo_ransac"
+            assert params.evaluate.weighted.ransac.estimator == "prosac"
             assert params.finetune.validation.ransac.estimator == "lo_ransac"
 
     @pytest.mark.parametrize("estimator", ["opencv_ransac", "lo_ransac", "magsac", "prosac"])

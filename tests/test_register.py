@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
+import yaml
 
 from xspec.cli import main
 from xspec.errors import UserError
@@ -155,7 +156,13 @@ def test_checkpoint_gives_the_evaluated_homography(
     from xspec.params import load_params
     from xspec.registration.interface import build_pipelines
 
-    params = load_params(small_study["params"]).evaluate
+    # The weighted case on the LO-RANSAC: on two 96 x 128 pairs the untrained network's soft
+    # matches leave PROSAC (the test-time default) without an estimate, and parity needs one.
+    raw = yaml.safe_load(small_study["params"].read_text())
+    raw["evaluate"]["weighted"]["ransac"]["estimator"] = "lo_ransac"
+    params_file = tmp_path / "params.yaml"
+    params_file.write_text(yaml.safe_dump(raw))
+    params = load_params(params_file).evaluate
     split = read_split(small_study["split"])
     method = get_method("learned", checkpoint=checkpoint, name="tiny")
     pipelines = build_pipelines([pipeline], params)
@@ -170,7 +177,7 @@ def test_checkpoint_gives_the_evaluated_homography(
     out = tmp_path / "out"
     code, _, err = _run(
         capsys, source, target, "--method", checkpoint, "--pipeline", pipeline,
-        "--params", small_study["params"], "--out", out,
+        "--params", params_file, "--out", out,
     )  # fmt: skip
     assert code == 0, err
     record = json.loads((out / "homography.json").read_text())

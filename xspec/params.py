@@ -442,10 +442,10 @@ class RansacParams(Section):
     """A RANSAC at test time: ``evaluate.classical`` (OpenCV's) and ``evaluate.weighted.ransac``.
 
     ``estimator``: ``opencv_ransac`` (``cv2.RANSAC`` and Levenberg-Marquardt), ``lo_ransac``
-    (the project's, the weighted pipeline's default), ``magsac`` (OpenCV's MAGSAC++, the
+    (the project's, fine-tuning's validation default), ``magsac`` (OpenCV's MAGSAC++, the
     classical pipeline's default, chosen on validation pairs: params.yaml says how) or
     ``prosac`` (OpenCV's PROSAC, sampling the best matches first: smallest descriptor
-    distance, or largest sampling weight).
+    distance, or largest sampling weight; the weighted pipeline's test-time default).
     """
 
     threshold: Annotated[float, Field(gt=0.0)] = 3.0  # pixels, inlier reprojection error
@@ -601,7 +601,9 @@ class WeightedEvalParams(Section):
 
     temperature: Annotated[float, Field(gt=0.0)] = 0.01
     window: PositiveInt = 8
-    ransac: WeightedRansacParams = WeightedRansacParams()
+    # PROSAC at test time, chosen on validation pairs (params.yaml says how); fine-tuning's
+    # validation (ValidationParams) keeps the LO-RANSAC its networks were selected with.
+    ransac: WeightedRansacParams = WeightedRansacParams(estimator="prosac")
 
 
 class EvalThresholds(Section):
