@@ -208,8 +208,9 @@ evaluate:
     # on 32 validation pairs by runs/estimator_validation/decision_rule.txt: successes at 10 px
     # over the 13 weighted methods 82 (lo_ransac, the project's weighted-sampling LO-RANSAC) ->
     # 84 (prosac) / 70 (magsac, unweighted), no method worse by Holm-corrected exact McNemar;
-    # stress benchmark CPU time 0.71 / 0.69 / 1.93x MAGSAC++'s at 30 / 60 / 80 % outliers
-    # (lo_ransac 1.54 / 3.93 / 9.87x). Fine-tuning's validation keeps lo_ransac.
+    # benchmarks/estimator_stress.py, the pipeline's whole estimate (both stages, weighted DLT):
+    # CPU time 0.82 / 0.81 / 1.25x that with MAGSAC++ at 30 / 60 / 80 % outliers, 0 failures
+    # (lo_ransac 1.24 / 1.41 / 2.40x). Fine-tuning's validation keeps lo_ransac.
     ransac: {threshold: 6.0, confidence: 0.999, max_iters: 2000, seed: 0, wide_threshold: 24.0, estimator: prosac}
   thresholds:
     success_px: [2.0, 5.0, 10.0, 25.0]
