@@ -38,25 +38,6 @@ os.environ.setdefault("TQDM_DISABLE", "1")
 SUCCESS_PX = 10.0
 
 
-def mcnemar_p(wins: int, losses: int) -> float:
-    """Exact two-sided McNemar p: binomial(wins + losses, 1/2) on the discordant pairs."""
-    from scipy.stats import binomtest
-
-    n = wins + losses
-    return 1.0 if n == 0 else float(binomtest(wins, n, 0.5).pvalue)
-
-
-def holm(pvalues: list[float], alpha: float = 0.05) -> list[bool]:
-    """Holm's step-down rejections of ``pvalues`` at family-wise ``alpha``, in input order."""
-    order = sorted(range(len(pvalues)), key=lambda i: pvalues[i])
-    rejected = [False] * len(pvalues)
-    for rank, i in enumerate(order):
-        if pvalues[i] > alpha / (len(pvalues) - rank):
-            break
-        rejected[i] = True
-    return rejected
-
-
 def with_estimator(evaluate, pipeline: str, estimator: str):
     """``evaluate`` with the pipeline's estimator set (pydantic copies, validated)."""
     if pipeline == "classical":
@@ -89,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     from xspec.evaluation.runner import predict_method
     from xspec.evaluation.score import pair_ace
     from xspec.params import load_params
+    from xspec.report.exact_tests import holm_adjusted, mcnemar_exact
 
     params = load_params(args.params)
     evaluate = params.evaluate
@@ -142,8 +124,8 @@ def main(argv: list[str] | None = None) -> int:
             cand = [a <= SUCCESS_PX for a in ace[n, candidate]]
             wins = sum(c and not d for c, d in zip(cand, ok[n], strict=True))
             losses = sum(d and not c for c, d in zip(cand, ok[n], strict=True))
-            tests.append((candidate, n, wins, losses, mcnemar_p(wins, losses)))
-    rejected = holm([t[4] for t in tests])
+            tests.append((candidate, n, wins, losses, mcnemar_exact(wins, losses)))
+    rejected = [p <= 0.05 for p in holm_adjusted([t[4] for t in tests])]
     print(f"\n{len(keys)} validation pairs, successes at {SUCCESS_PX:g} px; McNemar against "
           f"{estimators[0]} (Holm over {len(tests)} tests):")  # fmt: skip
     for (candidate, n, wins, losses, p), rej in zip(tests, rejected, strict=True):
