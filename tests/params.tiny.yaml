@@ -65,7 +65,7 @@ evaluate:
   source_spectrum: thermal
   max_pairs: null           # null: the whole test set
   fast_inference: true
-  bf16: "off"
+  bf16: never
   homography: {perspective: 0.2, scaling: 0.2, rotation: 1.5708, translation_overflow: 0.05, patch_ratio: 0.85}
   classical:                # mutual nearest neighbours, MAGSAC++ (as params.yaml)
     threshold: 3.0

@@ -449,3 +449,14 @@ class TestEstimator:
         assert f"{key}.estimator = {value!r}" in msg, msg
         assert "'opencv_ransac', 'lo_ransac', 'magsac' or 'prosac'" in msg, msg
         assert msg.count(" = ") == 1, msg  # one error, not one per accepted value
+
+
+def test_bf16_modes_survive_an_unquoted_yaml_round_trip() -> None:
+    """DVC rewrites params.yaml under `-S` without quotes; a YAML 1.1 reader then turns a bare
+    off/on/yes/no into a boolean. Every mode must read back as itself."""
+    from typing import get_args
+
+    from xspec.params import Bf16Mode
+
+    for mode in get_args(Bf16Mode):
+        assert yaml.safe_load(f"bf16: {mode}") == {"bf16": mode}

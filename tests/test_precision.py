@@ -39,7 +39,7 @@ def test_native_cpu_bf16_from_flags(monkeypatch, flags, native) -> None:
     _cpu_flags(monkeypatch, flags)
     assert precision.native_bf16("cpu") is native
     assert precision.uses_bf16("native", "cpu") is native
-    assert precision.uses_bf16("off", "cpu") is False
+    assert precision.uses_bf16("never", "cpu") is False
     assert precision.uses_bf16("always", "cpu") is True
 
 
@@ -54,7 +54,7 @@ def test_cpu_flags_read_from_proc_cpuinfo() -> None:
 
 def test_native_without_native_bf16_is_fp32_bit_for_bit(monkeypatch, weights, image) -> None:
     _cpu_flags(monkeypatch, {"avx2"})
-    off = Learned(weights, threshold=0.0, bf16="off")(image)
+    off = Learned(weights, threshold=0.0, bf16="never")(image)
     native = Learned(weights, threshold=0.0, bf16="native")(image)
     np.testing.assert_array_equal(native.keypoints, off.keypoints)
     np.testing.assert_array_equal(native.descriptors, off.descriptors)
@@ -62,7 +62,7 @@ def test_native_without_native_bf16_is_fp32_bit_for_bit(monkeypatch, weights, im
 
 
 def test_bf16_autocast_runs_the_network_in_bf16(weights, image) -> None:
-    fp32 = Learned(weights, threshold=0.0, bf16="off")(image)
+    fp32 = Learned(weights, threshold=0.0, bf16="never")(image)
     bf16 = Learned(weights, threshold=0.0, bf16="always")(image)
     for key in ("logits", "descriptors"):
         assert bf16.dense[key].dtype == torch.float32

@@ -620,7 +620,7 @@ class EvalThresholds(Section):
 
 
 # bf16 autocast of the learned networks at test time (xspec.model.precision).
-Bf16Mode = Literal["off", "native", "always"]
+Bf16Mode = Literal["never", "native", "always"]
 
 
 class EvaluateParams(Section):
@@ -633,7 +633,7 @@ class EvaluateParams(Section):
     fast_inference: bool = True
     # bf16 autocast of the learned networks: off, native (where the CPU or GPU computes bf16
     # natively, fp32 elsewhere) or always (xspec.model.precision).
-    bf16: Bf16Mode = "off"
+    bf16: Bf16Mode = "never"
     homography: HomographyParams = HomographyParams()
     classical: RansacParams = RansacParams()
     weighted: WeightedEvalParams = WeightedEvalParams()

@@ -286,7 +286,7 @@ class MethodSpec:
     name: str
     spec: EvaluateMethod
     fast: bool
-    bf16: str = "off"  # evaluate.bf16
+    bf16: str = "never"  # evaluate.bf16
 
     @property
     def kind(self) -> str:

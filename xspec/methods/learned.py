@@ -57,7 +57,7 @@ class Learned:
             convolutions, in channels-last memory (:mod:`xspec.model.fold`); the same function
             up to float rounding. False runs the checkpoint's network as it is.
         bf16: ``evaluate.bf16``: run the network under bf16 autocast where ``device`` computes
-            bf16 natively ("native"), everywhere ("always") or nowhere ("off",
+            bf16 natively ("native"), everywhere ("always") or nowhere ("never",
             :mod:`xspec.model.precision`); its outputs are cast back to float32.
 
     Raises:
@@ -75,7 +75,7 @@ class Learned:
         device: str = "cpu",
         name: str = "learned",
         fast: bool = True,
-        bf16: Bf16Mode = "off",
+        bf16: Bf16Mode = "never",
     ) -> None:
         check_detection(threshold, nms_radius, border, "learned")
         self.threshold, self.nms_radius, self.border = float(threshold), nms_radius, border

@@ -132,7 +132,7 @@ def is_dense(kind: str) -> bool:
 
 
 def method_context(
-    kind: str, name: str, source: str | Path, fast: bool, bf16: str = "off"
+    kind: str, name: str, source: str | Path, fast: bool, bf16: str = "never"
 ) -> dict[str, Any]:
     """The context arguments method ``kind`` takes: a learned method's checkpoint (its
     ``source``), its ``name`` in results, whether it runs the fast inference copy and its bf16
@@ -141,7 +141,7 @@ def method_context(
     return {k: known[k] for k in METHODS.get(kind).traits.get("context", ())}
 
 
-def build_method(name: str, spec: EvaluateMethod, fast: bool, bf16: str = "off") -> FeatureMethod:
+def build_method(name: str, spec: EvaluateMethod, fast: bool, bf16: str = "never") -> FeatureMethod:
     """The method ``name`` of ``evaluate.methods`` as the predict stage builds it (``fast``:
     ``evaluate.fast_inference``; ``bf16``: ``evaluate.bf16``).
 

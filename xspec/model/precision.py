@@ -2,7 +2,7 @@
 
 ``evaluate.bf16`` picks the mode of the learned methods' networks:
 
-- ``off``: fp32 everywhere (the default until the study's rule is measured on a native host:
+- ``never``: fp32 everywhere (the default until the study's rule is measured on a native host:
   at most one of 48 test pairs may change at 10 px, docs/performance.md);
 - ``native``: bf16 autocast on CUDA devices that support it and on CPUs with AMX or
   AVX-512-BF16 (``amx_bf16`` / ``avx512_bf16`` in ``/proc/cpuinfo``), fp32 on the rest, where
