@@ -26,20 +26,11 @@ import argparse
 import math
 import sys
 
-import numpy as np
 from scipy.stats import beta, norm
 
-from xspec.report.exact_tests import discordance_grid, paired_coverage
-from xspec.report.intervals import paired_difference
+from xspec.report.exact_tests import discordance_grid, paired_coverage, tango_interval
 
 Z = float(norm.ppf(0.975))
-
-
-def tango(b: int, c: int, n: int) -> tuple[float, float]:
-    success, reference = np.zeros(n, bool), np.zeros(n, bool)
-    success[:b], reference[b : b + c] = True, True
-    d = paired_difference(success, reference)
-    return d.low, d.high
 
 
 def bonett_price(b: int, c: int, n: int) -> tuple[float, float]:
@@ -66,7 +57,7 @@ def wald(b: int, c: int, n: int) -> tuple[float, float]:
 
 
 CANDIDATES = {
-    "tango": tango,
+    "tango": tango_interval,
     "bonett_price": bonett_price,
     "conditional": conditional,
     "wald": wald,

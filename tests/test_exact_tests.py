@@ -12,15 +12,8 @@ from xspec.report.exact_tests import (
     holm_adjusted,
     mcnemar_exact,
     paired_coverage,
+    tango_interval,
 )
-from xspec.report.intervals import paired_difference
-
-
-def _tango(b: int, c: int, n: int) -> tuple[float, float]:
-    success, reference = np.zeros(n, bool), np.zeros(n, bool)
-    success[:b], reference[b : b + c] = True, True
-    d = paired_difference(success, reference)
-    return d.low, d.high
 
 
 def _wald(b: int, c: int, n: int) -> tuple[float, float]:
@@ -60,20 +53,20 @@ def test_coverage_of_an_interval_that_always_covers_is_one() -> None:
 
 def test_exact_coverage_agrees_with_simulation() -> None:
     n, p_win, p_loss = 48, 0.12, 0.04
-    exact = paired_coverage(_tango, n, [(p_win, p_loss)]).minimum
+    exact = paired_coverage(tango_interval, n, [(p_win, p_loss)]).minimum
     rng = np.random.default_rng(0)
     draws = rng.multinomial(n, [p_win, p_loss, 1 - p_win - p_loss], size=4000)
-    hits = [lo <= p_win - p_loss <= hi for lo, hi in (_tango(b, c, n) for b, c, _ in draws)]
+    hits = [lo <= p_win - p_loss <= hi for lo, hi in (tango_interval(b, c, n) for b, c, _ in draws)]
     se = np.sqrt(exact * (1 - exact) / len(draws))
     assert abs(np.mean(hits) - exact) < 4 * se
 
 
-def test_tango_and_wald_coverage_at_the_studys_48_pairs() -> None:
+def testtango_interval_and_wald_coverage_at_the_studys_48_pairs() -> None:
     """The check issue 37 asks for: the report's paired interval at n = 48. Tango's score
     interval is right on average but dips below 95 % (0.937 at p_win 0.12, p_loss 0.04 on
     this grid); the Wald interval, for contrast, undercovers badly."""
     grid = discordance_grid(0.02, 0.5)
-    tango = paired_coverage(_tango, 48, grid)
+    tango = paired_coverage(tango_interval, 48, grid)
     assert tango.points == len(grid) == 350
     assert 0.945 <= tango.mean <= 0.955
     assert 0.93 <= tango.minimum < 0.95
@@ -83,6 +76,6 @@ def test_tango_and_wald_coverage_at_the_studys_48_pairs() -> None:
 
 def test_bad_grid_points_are_refused() -> None:
     with pytest.raises(ValueError, match="probability pair"):
-        paired_coverage(_tango, 5, [(0.7, 0.6)])
+        paired_coverage(tango_interval, 5, [(0.7, 0.6)])
     with pytest.raises(ValueError, match="empty"):
-        paired_coverage(_tango, 5, [])
+        paired_coverage(tango_interval, 5, [])

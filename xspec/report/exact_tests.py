@@ -18,8 +18,19 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.stats import binomtest, multinomial
 
+from xspec.report.intervals import paired_difference
+
 # (wins, losses, pairs) -> (low, high) interval of the paired difference (wins - losses) / pairs.
 PairedInterval = Callable[[int, int, int], tuple[float, float]]
+
+
+def tango_interval(wins: int, losses: int, pairs: int) -> tuple[float, float]:
+    """The report's paired interval (Tango's score interval, :func:`paired_difference`) from the
+    counts alone, as a :data:`PairedInterval`."""
+    success, reference = np.zeros(pairs, bool), np.zeros(pairs, bool)
+    success[:wins], reference[wins : wins + losses] = True, True
+    d = paired_difference(success, reference)
+    return d.low, d.high
 
 
 def mcnemar_exact(wins: int, losses: int) -> float:
