@@ -39,13 +39,10 @@ def cpu_model() -> str:
 
 
 def native_bf16() -> bool:
-    try:
-        with open("/proc/cpuinfo") as f:
-            lines = [line for line in f if line.startswith("flags")]
-    except OSError:
-        return False
-    flags = lines[0].split(":", 1)[1].split() if lines else []
-    return "avx512_bf16" in flags or "amx_bf16" in flags
+    """Whether this CPU computes bf16 natively (the evaluation's own test)."""
+    from xspec.model.precision import native_bf16 as native
+
+    return native("cpu")
 
 
 def median_seconds(step: Callable[[], object], repeats: int, warmup: int = 1) -> float:
