@@ -8,10 +8,12 @@ import pytest
 from xspec.evaluation.feature_metrics import (
     correct_matches,
     correspondences,
+    drop_border_targets,
     matching_score,
     mean_matching_accuracy,
     repeatability,
     shared_view,
+    valid_targets,
 )
 
 SIZE = (100, 120)  # (H, W)
@@ -64,6 +66,37 @@ class TestRepeatability:
     def test_nothing_counted_is_nan(self):
         kp = np.array([[110.0, 50.0]])
         assert math.isnan(repeatability(kp, np.zeros((0, 2)), _translation(30.0, 0.0), SIZE))
+
+    def test_target_keypoints_are_judged_in_the_source_frame(self):
+        """MultiPoint's compute_repeatability_multispectral: H halves, so a target point 2 px
+        (target) from H q_s is 4 px from q_s in the source. Source direction: 2 <= 3, repeated;
+        target direction: 4 > 3, not (SuperPoint's target frame would repeat both)."""
+        H = np.diag([0.5, 0.5, 1.0])
+        kp_s = np.array([[40.0, 40.0]])
+        kp_t = np.array([[22.0, 20.0]])  # H q_s = (20, 20)
+        assert repeatability(kp_s, kp_t, H, SIZE) == 0.5
+        assert repeatability(kp_s, kp_t, H, SIZE, threshold=4.0) == 1.0
+
+
+class TestBorderMask:
+    def test_valid_targets_are_those_whose_preimage_is_in_the_source(self):
+        H = _translation(30.0, 0.0)  # target x < 30 is the mirrored border
+        kp_t = np.array([[10.0, 50.0], [31.0, 50.0], [119.0, 99.0]])
+        assert valid_targets(kp_t, H, SIZE).tolist() == [False, True, True]
+
+    def test_drop_border_targets_reindexes_the_kept_matches(self):
+        kp_t = np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0], [3.0, 3.0]])
+        valid = np.array([False, True, False, True])
+        matches = np.array([[0, 0], [1, 1], [2, 3], [3, 2]])
+        distances = np.array([0.1, 0.2, 0.3, 0.4])
+        kept, m, d = drop_border_targets(kp_t, matches, distances, valid)
+        assert kept.tolist() == [[1.0, 1.0], [3.0, 3.0]]
+        assert m.tolist() == [[1, 0], [2, 1]] and d.tolist() == [0.2, 0.3]
+        assert (kept[m[:, 1]] == kp_t[matches[[1, 2], 1]]).all()
+
+    def test_no_match(self):
+        kept, m, d = drop_border_targets(_grid(), np.zeros((0, 2)), np.zeros(0), np.ones(16, bool))
+        assert len(kept) == 16 and m.shape == (0, 2) and d.shape == (0,)
 
 
 class TestCorrectMatches:
@@ -122,11 +155,16 @@ class TestCorrespondences:
 
 class TestMatchingScore:
     def test_known_answer(self):
+        """Each direction's own correct matches over its own counted detections."""
         correct = np.array([True, False, True])
-        assert matching_score(correct, 4, 8) == pytest.approx(0.5 * (2 / 4 + 2 / 8))
+        correct_source = np.array([True, False, False])
+        assert matching_score(correct, correct_source, 4, 8) == pytest.approx(0.5 * (2 / 4 + 1 / 8))
 
-    def test_no_detection(self):
-        assert math.isnan(matching_score(np.zeros(0, bool), 0, 0))
+    def test_a_direction_without_detections_scores_zero(self):
+        """As MultiPoint, which appends 0.0 for such an image rather than skipping it."""
+        ok = np.array([True])
+        assert matching_score(ok, ok, 0, 4) == pytest.approx(0.5 * 0.25)
+        assert matching_score(np.zeros(0, bool), np.zeros(0, bool), 0, 0) == 0.0
 
 
 class TestMeanMatchingAccuracy:

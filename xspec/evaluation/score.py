@@ -6,15 +6,17 @@ mAP) is defined once, in SQL (``reports/sql/``).
 
 - ``registration``: one row per pair and pipeline: ACE (+inf for a failure), matches, inliers,
   reason, seconds, the ground-truth and estimated homographies.
-- ``features``: one row per pair of a method with discrete matches (the classical pipeline):
-  N_K, repeatability, matching score, MMA, and the ground-truth correspondences of each
+- ``features``: one row per pair of a method with discrete matches (the classical pipeline),
+  by MultiPoint's definitions (:mod:`xspec.evaluation.feature_metrics`: the target's detections
+  in the warp's mirrored border masked, each direction judged in its own frame): N_K (all
+  detections), repeatability, matching score, MMA, and the ground-truth correspondences of each
   direction (``n_gt_source``: source keypoints with a target detection within
   ``thresholds.correct_px`` of ``H q_s``; ``n_gt_target``: target keypoints with a source
   detection within it of ``H^-1 q_t``), mAP's recall denominators.
-- ``matches``: one row per discrete match: descriptor distance and correctness in each
-  direction: ``correct`` (source -> target, ``||H q_s - q_t|| <= correct_px`` in target
-  pixels) and ``correct_source`` (target -> source, ``||H^-1 q_t - q_s|| <= correct_px`` in
-  source pixels).
+- ``matches``: one row per discrete match between kept detections: descriptor distance and
+  correctness in each direction: ``correct`` (source -> target, ``||H q_s - q_t|| <=
+  correct_px`` in target pixels) and ``correct_source`` (target -> source, ``||H^-1 q_t - q_s||
+  <= correct_px`` in source pixels).
 
 mAP is MultiPoint's (``compute_descriptor_metrics`` in ethz-asl/multipoint,
 ``multipoint/utils/evaluation.py``), which matches each pair twice, optical -> thermal and
@@ -41,10 +43,12 @@ from xspec.atomic import atomic_path, write_text
 from xspec.evaluation.feature_metrics import (
     correct_matches,
     correspondences,
+    drop_border_targets,
     matching_score,
     mean_matching_accuracy,
     repeatability,
     shared_view,
+    valid_targets,
 )
 from xspec.evaluation.predict import PairPrediction, read_header, read_predictions
 from xspec.geometry import mean_corner_error
@@ -110,19 +114,22 @@ def _score_features(
     thresholds: EvalThresholds,
     rows: Rows,
 ) -> None:
-    kp_s, kp_t, h = p.source.keypoints, p.target.keypoints, p.homography_gt
+    kp_s, h = p.source.keypoints, p.homography_gt
     h_inv = np.linalg.inv(h)
     px = thresholds.correct_px
-    matches = np.asarray(matches, np.int64).reshape(-1, 2)
+    kp_t, matches, distances = drop_border_targets(
+        p.target.keypoints, matches, distances, valid_targets(p.target.keypoints, h, p.size)
+    )
     correct = correct_matches(kp_s, kp_t, matches, h, px)  # source -> target, target pixels
     correct_source = correct_matches(kp_t, kp_s, matches[:, ::-1], h_inv, px)  # source pixels
     inside_s, inside_t = shared_view(kp_s, kp_t, h, p.size)
+    n_s, n_t = int(inside_s.sum()), int(inside_t.sum())
     rows.features.append(
         {
             "method": method, "pair": p.key, "flight": p.flight,
-            "n_keypoints": (len(kp_s) + len(kp_t)) / 2,
+            "n_keypoints": (len(kp_s) + len(p.target.keypoints)) / 2,
             "repeatability": repeatability(kp_s, kp_t, h, p.size, thresholds.repeatability_px),
-            "matching_score": matching_score(correct, int(inside_s.sum()), int(inside_t.sum())),
+            "matching_score": matching_score(correct, correct_source, n_s, n_t),
             "mma": mean_matching_accuracy(correct),
             "n_gt_source": correspondences(kp_s, kp_t, h, px),
             "n_gt_target": correspondences(kp_t, kp_s, h_inv, px),
