@@ -455,6 +455,7 @@ stages:
       - xspec/registration
       - xspec/registry.py
       - xspec/report/__init__.py
+      - xspec/report/exact_tests.py
       - xspec/report/figures.py
       - xspec/report/formats.py
       - xspec/report/intervals.py

@@ -26,6 +26,7 @@ from xspec.report.tables import (
     NOT_EVALUATED,
     NOT_RUN,
     headline_metrics,
+    interval_coverage,
     load_paper,
     paired_table,
     render_report,
@@ -259,8 +260,11 @@ class TestPairedDifferences:
             "| pipeline | method − reference | pairs | Δ ACE < 2 px | Δ ACE < 5 px "
             "| Δ ACE < 10 px | Δ ACE < 25 px |"
         )
+        assert lines[-1].endswith(
+            "tests in this table's family (Holm's correction runs over them)."
+        )
         out = {}
-        for line in lines[2:]:
+        for line in (ln for ln in lines[2:] if ln.startswith("| ")):
             cells = [c.strip() for c in line.strip("|").split("|")]
             out[f"{cells[0]} {cells[1]}"] = cells[2:]
         return out
@@ -281,20 +285,24 @@ class TestPairedDifferences:
         rows = self._rows(paired_study)
         # transfer [T, T, F, F] @2, [T, T, F, F] @5, [T, T, T, F] @10, all @25;
         # sift [T, F, F, F] @2, [T, T, F, F] @5..25
+        # exact McNemar: 1 of 1 discordant p = 1, 2 of 2 p = 0.5; Holm over the table: 1
         assert rows["classical `transfer` − `sift`"] == [
             "4",
-            "+0.250 [-0.362, +0.699] (1:0)",
-            "+0.000 [-0.490, +0.490] (0:0)",
-            "+0.250 [-0.362, +0.699] (1:0)",
-            "+0.500 [-0.235, +0.850] (2:0)",
+            "+0.250 [-0.362, +0.699] (1:0) p 1.000, Holm 1.000",
+            "+0.000 [-0.490, +0.490] (0:0) p 1.000, Holm 1.000",
+            "+0.250 [-0.362, +0.699] (1:0) p 1.000, Holm 1.000",
+            "+0.500 [-0.235, +0.850] (2:0) p 0.500, Holm 1.000",
         ]
         # base fails every classical pair: it loses wherever sift succeeds
         assert rows["classical `base` − `sift`"][1:] == [
-            "-0.250 [-0.699, +0.362] (0:1)",
-            *["-0.500 [-0.850, +0.235] (0:2)"] * 3,
+            "-0.250 [-0.699, +0.362] (0:1) p 1.000, Holm 1.000",
+            *["-0.500 [-0.850, +0.235] (0:2) p 0.500, Holm 1.000"] * 3,
         ]
         # weighted: transfer [F, F, F, F] @2, [F, T, F, F] @5..25 against BASE_ACE's
-        assert rows["weighted `transfer` − `base`"][1:] == ["-0.250 [-0.699, +0.362] (0:1)"] * 4
+        assert (
+            rows["weighted `transfer` − `base`"][1:]
+            == ["-0.250 [-0.699, +0.362] (0:1) p 1.000, Holm 1.000"] * 4
+        )
         assert rows["classical `base` − `sift`"][0] == "4"
 
     def test_not_run_and_not_evaluated(self, paired_study: Path) -> None:
@@ -310,11 +318,42 @@ class TestPairedDifferences:
             text = render_report(con, SQL, load_paper(PAPER))
         finally:
             con.close()
+        table4 = text[text.index("### Table IV, paired") : text.index("## Paired differences")]
+        assert (
+            "| weighted | `transfer` − `base` | 4 | -0.250 [-0.699, +0.362] (0:1) p 1.000, "
+            "Holm 1.000 |" in table4
+        )
+        assert "- `corner` not run: corner: no checkpoint" in table4
         section = text[text.index("## Paired differences") : text.index("## Summary")]
-        assert "| weighted | `transfer` − `base` | 4 | -0.250 [-0.699, +0.362] (0:1) |" in section
-        assert "- `corner` not run: corner: no checkpoint" in section
+        assert "`transfer` − `base`" not in section.split("## Paired differences on the")[0]
         assert "- `superpoint` not run: superpoint: no weights file given" in section
-        assert "Tango score interval" in section
+        assert "Tango score interval" in section and "exact conditional McNemar" in section
+        cov = interval_coverage(4)
+        assert "coverage at 4 pairs" in section and f"minimum {cov.minimum:.3f}" in section
+
+    def test_holm_runs_over_the_table_and_bolds_what_it_rejects(self) -> None:
+        """Three comparisons at one threshold: 20:0 (p = 2 * 0.5^20) survives Holm over the
+        three cells, 6:0 (p = 0.03125, second smallest: times 2) does not, 0:0 has p = 1."""
+        pairs = [f"p{i:02d}" for i in range(40)]
+
+        def rows(method: str, wins: int) -> list[dict]:
+            return [
+                {"test_set": "test", "method": method, "pipeline": "weighted", "eps": 10.0,
+                 "pair": k, "success": i < wins}
+                for i, k in enumerate(pairs)
+            ]  # fmt: skip
+
+        comparisons = [
+            {"family": "table4", "pipeline": "weighted", "method": m, "reference": "ref",
+             "evaluated": True, "method_not_run": None, "reference_not_run": None}
+            for m in ("strong", "weak", "null")
+        ]  # fmt: skip
+        outcomes = rows("strong", 20) + rows("weak", 6) + rows("null", 0) + rows("ref", 0)
+        text = paired_table(comparisons, outcomes, [10.0])
+        assert "| **+0.500 [" in text and "(20:0) p <0.001, Holm <0.001** |" in text
+        assert "| +0.150 [" in text and "(6:0) p 0.031, Holm 0.062 |" in text
+        assert "(0:0) p 1.000, Holm 1.000 |" in text
+        assert "3 tests in this table's family" in text
 
     def test_different_pairs_are_an_error(self, paired_study: Path) -> None:
         pair_rows = [

@@ -481,9 +481,17 @@ class TestSql:
             raw["evaluate"]["methods"][name] = {
                 "kind": "learned", "source": f"models/finetune/{name}.pt", "pipelines": ["weighted"]
             }  # fmt: skip
+        raw["evaluate"]["methods"]["xf"] = {
+            "kind": "learned", "source": "models/pretrain/xf.pt", "pipelines": ["weighted"]
+        }  # the pretrained start is a method: its variants are compared with it too
         params = validate_params(raw)
+        xf_dir = tmp_path / "xf"  # the start's results: transfer's rows under its name
+        xf_dir.mkdir()
+        for file in ("registration.csv", "features.csv", "matches.csv", "method.json"):
+            text = (study.dirs["transfer"] / file).read_text()
+            (xf_dir / file).write_text(text.replace("transfer,", "xf,"))
         db = tmp_path / "r.duckdb"
-        build_database(db, study.dirs, params, "a", VIEWS)
+        build_database(db, {**study.dirs, "xf": xf_dir}, params, "a", VIEWS)
         rows = fetch(db, "SELECT init, method, task_loss, reference, weighted FROM ablation "
                          "ORDER BY group_position, variant_position")  # fmt: skip
         inits = [r[0] for r in rows]
@@ -495,6 +503,12 @@ class TestSql:
         comparisons = records(db, "paired_comparisons.sql")
         pairs = [(c["pipeline"], c["method"], c["reference"]) for c in comparisons]
         assert ("weighted", "xf_transfer", "xf_base") in pairs
+        assert ("weighted", "xf_transfer", "xf") in pairs  # against its start
+        assert ("weighted", "xf_base", "xf") not in pairs  # only task-loss variants
+        assert not any(r == "multipoint_w" for _, _, r in pairs)  # not a method: no row
+        family = {(c["method"], c["reference"]): c["family"] for c in comparisons}
+        assert family[("xf_transfer", "xf")] == family[("xf_transfer", "xf_base")] == "table4"
+        assert family[("transfer", "sift")] == "table1"
 
     def test_table3_threshold_sweep(self, study: Study, tmp_path: Path) -> None:
         """The learned methods on multipoint's checkpoint, by decreasing threshold."""

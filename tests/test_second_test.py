@@ -26,6 +26,7 @@ from xspec.evaluation.results import ResultsError, build_database, open_database
 from xspec.model.io import save_weights
 from xspec.model.network import MultiPoint
 from xspec.params import FlightParams, SynthesizeParams, load_params
+from xspec.report.exact_tests import holm_adjusted, mcnemar_exact
 from xspec.report.intervals import paired_difference
 from xspec.report.tables import NOT_RUN, load_paper, render_report
 
@@ -296,7 +297,7 @@ def test_report_paired_differences_on_the_second_test_set(database: dict) -> Non
     assert set(rows) == {"`superpoint` − `sift`", "`transfer` − `sift`"}  # both in METHODS
     eps = database["params"].evaluate.thresholds.success_px
     assert rows["`superpoint` − `sift`"] == [NOT_RUN] * (1 + len(eps))
-    expected = ["2"]
+    cells = []
     for e in eps:
         ok = {
             m: [
@@ -310,7 +311,13 @@ def test_report_paired_differences_on_the_second_test_set(database: dict) -> Non
             for m in ("transfer", "sift")
         }
         d = paired_difference(np.array(ok["transfer"]), np.array(ok["sift"]))
-        expected.append(f"{d.difference:+.3f} [{d.low:+.3f}, {d.high:+.3f}] ({d.wins}:{d.losses})")
+        cells.append((d, mcnemar_exact(d.wins, d.losses)))
+    holm = holm_adjusted([p for _, p in cells])  # the family: this table's tested cells
+    expected = ["2"] + [
+        f"{d.difference:+.3f} [{d.low:+.3f}, {d.high:+.3f}] ({d.wins}:{d.losses}) p {p:.3f}, "
+        f"Holm {h:.3f}"
+        for (d, p), h in zip(cells, holm, strict=True)
+    ]
     assert rows["`transfer` − `sift`"] == expected
     first = text[text.index("## Paired differences in success") : text.index(heading)]
     assert "| classical | `transfer` − `sift` | 4 |" in first  # the first set's own pairs

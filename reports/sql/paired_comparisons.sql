@@ -5,7 +5,9 @@
 --      learned features beat SIFT);
 --   2. weighted pipeline, each Table IV variant minus its group's reference (the view
 --      `ablation`: base for MultiPoint-W's variants, xfeat_base for the XFeat backbone's), in
---      table4_ablation.sql's order (Table IV's claims about the task losses);
+--      table4_ablation.sql's order (Table IV's claims about the task losses), then minus the
+--      pretrained network it starts from (the group's init, where that network is a method of
+--      evaluate.methods: xfeat_thermal; the paper's question);
 --   3. the XFeat backbone against XFeat itself, rotation search on for both: each learned
 --      method named xfeat_* (by the study's convention, the networks we trained from XFeat's),
 --      minus xfeat_net (XFeat's packaged network, same extraction and pipelines) on each
@@ -14,7 +16,9 @@
 --   4. classical pipeline, XFeat's own extraction minus SIFT: xfeat - sift, xfeat_rot - sift_rot.
 -- evaluated: both methods are in evaluate.methods with this pipeline; method_not_run and
 -- reference_not_run: the reason a method was not run (NULL if it ran, or is not evaluated).
--- Columns: pipeline, method, reference, evaluated, method_not_run, reference_not_run.
+-- family: the table a comparison belongs to, the family Holm's correction runs over: 'table1'
+-- (groups 1 and 4), 'table4' (group 2), 'xfeat' (group 3).
+-- Columns: family, pipeline, method, reference, evaluated, method_not_run, reference_not_run.
 WITH wanted AS (
     SELECT 1 AS grp, position AS pos, 'classical' AS pipeline, method, 'sift' AS reference
     FROM methods
@@ -23,6 +27,9 @@ WITH wanted AS (
     UNION ALL
     SELECT 2, group_position * 1000 + variant_position, 'weighted', method, reference
     FROM ablation WHERE task_loss AND reference IS NOT NULL
+    UNION ALL
+    SELECT 2, group_position * 1000 + 500 + variant_position, 'weighted', method, init
+    FROM ablation WHERE task_loss AND init IN (SELECT method FROM methods)
     UNION ALL
     SELECT 3, m.position * 10 + k.k, k.pipeline, m.method, k.reference
     FROM methods m
@@ -38,6 +45,7 @@ WITH wanted AS (
     WHERE v.method IN (SELECT method FROM methods) AND v.reference IN (SELECT method FROM methods)
 )
 SELECT
+    CASE w.grp WHEN 2 THEN 'table4' WHEN 3 THEN 'xfeat' ELSE 'table1' END AS family,
     w.pipeline, w.method, w.reference,
     coalesce(list_contains(m.pipelines, w.pipeline) AND list_contains(r.pipelines, w.pipeline),
              false) AS evaluated,

@@ -7,7 +7,7 @@ the exact conditional McNemar test is a binomial test on the ``wins + losses`` d
 It holds its level at any n. An asymptotic interval does not have to: :func:`paired_coverage`
 computes an interval's coverage at the study's n exactly, by enumerating every outcome.
 
-Not yet used by the report stage (issue 37 wires it into Table IV).
+The report's paired tables (:mod:`xspec.report.tables`) are decided by these tests.
 """
 
 from __future__ import annotations

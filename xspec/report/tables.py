@@ -5,8 +5,11 @@ Every table reads only the database (its ``runs.params`` gives the thresholds), 
 ``xspec query "$(cat reports/sql/table1_success.sql)"`` shows the same numbers. Success rates
 carry 95 % exact binomial (Clopper–Pearson) intervals over the test pairs
 (:func:`xspec.report.intervals.clopper_pearson`); the paired differences between methods
-(``paired_comparisons.sql`` names them, ``pair_success.sql`` gives the per-pair successes) carry
-Tango's score interval (:func:`xspec.report.intervals.paired_difference`). The second, held-out
+(``paired_comparisons.sql`` names them and their families, ``pair_success.sql`` gives the
+per-pair successes) are decided by the exact conditional McNemar test with Holm's correction
+over each table (:mod:`xspec.report.exact_tests`) and carry Tango's score interval
+(:func:`xspec.report.intervals.paired_difference`), whose exact coverage at the study's number
+of pairs the report states. The second, held-out
 test set's table (``second_test_success.sql``) puts each method of ``second_test.methods`` on
 both test sets side by side, and the paired differences between two such methods are repeated
 on its pairs. A method that was not run reads "not run" in every cell, never a
@@ -15,6 +18,7 @@ number.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from collections.abc import Sequence
@@ -27,8 +31,22 @@ import yaml
 
 from xspec.atomic import write_text
 from xspec.evaluation.results import QueryResult, ResultsError, query
+from xspec.report.exact_tests import (
+    Coverage,
+    discordance_grid,
+    holm_adjusted,
+    mcnemar_exact,
+    paired_coverage,
+    tango_interval,
+)
 from xspec.report.formats import markdown_table
-from xspec.report.intervals import LEVEL, Interval, clopper_pearson, paired_difference
+from xspec.report.intervals import (
+    LEVEL,
+    Interval,
+    PairedDifference,
+    clopper_pearson,
+    paired_difference,
+)
 
 NOT_RUN = "not run"
 NOT_EVALUATED = "not evaluated"
@@ -293,11 +311,20 @@ def _pair_outcomes(
     return out
 
 
-def _difference_cell(
+@dataclass(frozen=True)
+class PairedCell:
+    """One comparison at one threshold: the paired difference (Tango's interval) and the exact
+    conditional McNemar p on its discordant pairs."""
+
+    difference: PairedDifference
+    p: float
+
+
+def _paired_cell(
     outcomes: dict[PairKey, dict[str, bool]], pipeline: str, method: str, reference: str, eps: float
-) -> tuple[int, str]:
-    """(pairs, formatted difference) of one comparison at one eps; the two methods must have
-    been scored on the same pairs."""
+) -> PairedCell:
+    """The comparison ``method - reference`` at one eps; the two methods must have been scored
+    on the same pairs."""
     ours, theirs = outcomes[(method, pipeline, eps)], outcomes[(reference, pipeline, eps)]
     if set(ours) != set(theirs):
         raise ResultsError(
@@ -307,7 +334,21 @@ def _difference_cell(
         )
     keys = sorted(ours)
     d = paired_difference([ours[k] for k in keys], [theirs[k] for k in keys])
-    return d.pairs, f"{d.difference:+.3f} [{d.low:+.3f}, {d.high:+.3f}] ({d.wins}:{d.losses})"
+    return PairedCell(d, mcnemar_exact(d.wins, d.losses))
+
+
+def _p(value: float) -> str:
+    return "<0.001" if value < 0.001 else f"{value:.3f}"
+
+
+def _cell_text(cell: PairedCell, holm: float) -> str:
+    """``+0.042 [-0.085, +0.173] (5:3) p 0.727, Holm 1.000``, bold where Holm's p < alpha."""
+    d = cell.difference
+    text = (
+        f"{d.difference:+.3f} [{d.low:+.3f}, {d.high:+.3f}] ({d.wins}:{d.losses}) "
+        f"p {_p(cell.p)}, Holm {_p(holm)}"
+    )
+    return f"**{text}**" if holm < 1 - LEVEL else text
 
 
 def paired_table(
@@ -316,23 +357,24 @@ def paired_table(
     eps: Sequence[float],
     test_set: str = "test",
 ) -> str:
-    """The paired differences: per comparison (``paired_comparisons.sql``) and success
-    threshold, method minus reference with Tango's interval and the discordant counts.
+    """The paired differences of one family: per comparison (``paired_comparisons.sql``) and
+    success threshold, method minus reference with Tango's interval, the discordant counts, the
+    exact McNemar p and Holm's adjusted p over every cell of this table.
 
     Args:
-        comparisons: rows of ``paired_comparisons.sql``.
+        comparisons: rows of ``paired_comparisons.sql`` (one table's family).
         pair_rows: rows of ``pair_success.sql``.
         eps: the success thresholds (``evaluate.thresholds.success_px``).
         test_set: whose pairs: ``"test"`` (the first test set) or ``"second_test"``.
     """
     outcomes = _pair_outcomes(pair_rows, test_set)
     header = ["pipeline", "method − reference", "pairs", *(f"Δ ACE < {e:g} px" for e in eps)]
-    out: list[list[str]] = []
+    rows: list[tuple[list[str], list[PairedCell] | None]] = []
     for c in comparisons:
         pipeline, method, reference = c["pipeline"], c["method"], c["reference"]
-        label = f"`{method}` − `{reference}`"
+        label = [pipeline, f"`{method}` − `{reference}`"]
         if not c["evaluated"]:
-            out.append([pipeline, label, NOT_EVALUATED, *[NOT_EVALUATED] * len(eps)])
+            rows.append(([*label, NOT_EVALUATED, *[NOT_EVALUATED] * len(eps)], None))
             continue
         ran = (
             c["method_not_run"] is None
@@ -340,35 +382,115 @@ def paired_table(
             and all((m, pipeline, float(e)) in outcomes for m in (method, reference) for e in eps)
         )
         if not ran:
-            out.append([pipeline, label, NOT_RUN, *[NOT_RUN] * len(eps)])
+            rows.append(([*label, NOT_RUN, *[NOT_RUN] * len(eps)], None))
             continue
-        cells = [_difference_cell(outcomes, pipeline, method, reference, float(e)) for e in eps]
-        out.append([pipeline, label, str(cells[0][0]), *(text for _, text in cells)])
-    return markdown_table(header, out)
+        cells = [_paired_cell(outcomes, pipeline, method, reference, float(e)) for e in eps]
+        rows.append(([*label, str(cells[0].difference.pairs)], cells))
+    family = [cell.p for _, cells in rows if cells for cell in cells]
+    holm = iter(holm_adjusted(family))
+    out = [
+        text if cells is None else [*text, *(_cell_text(c, next(holm)) for c in cells)]
+        for text, cells in rows
+    ]
+    return markdown_table(header, out) + (
+        f"\n{len(family)} tests in this table's family (Holm's correction runs over them).\n"
+    )
 
 
-def _paired_notes(comparisons: Sequence[dict[str, Any]]) -> str:
+@functools.lru_cache(maxsize=8)
+def interval_coverage(pairs: int) -> Coverage:
+    """The exact coverage of the paired tables' interval at ``pairs`` test pairs, over true
+    discordance rates up to one half (:func:`xspec.report.exact_tests.paired_coverage`)."""
+    return paired_coverage(tango_interval, pairs, discordance_grid())
+
+
+def paired_note(pairs: int) -> str:
+    """How to read a paired table's cells, with the interval's exact coverage at ``pairs``."""
+    cov = interval_coverage(pairs)
+    return (
+        "- Cells: success rate of the method minus that of the reference on the same test "
+        f"pairs, with its {LEVEL:.0%} Tango score interval for a paired difference "
+        "(`xspec.report.intervals.paired_difference`); (w:l) counts the discordant pairs, w "
+        "where the method succeeds and the reference fails, l the reverse, and the difference "
+        "is (w − l) / pairs. The exact conditional McNemar test decides (two-sided binomial "
+        "test of w among w + l at 1/2, `xspec.report.exact_tests.mcnemar_exact`): p is its raw "
+        "p-value, Holm its p adjusted by Holm's step-down correction over every cell of the "
+        f"same table (Holm 1979). A bold cell is one where Holm's p < {1 - LEVEL:g}; a plain "
+        "cell shows no difference, whatever its interval.\n"
+        f"- The interval's exact coverage at {pairs} pairs, enumerated over every outcome "
+        f"for true discordance rates (p_w, p_l) on a {cov.points}-point grid with "
+        f"p_w + p_l ≤ 0.5 (`xspec.report.exact_tests.paired_coverage`): minimum "
+        f"{cov.minimum:.3f} at (p_w, p_l) = ({cov.worst[0]:g}, {cov.worst[1]:g}), mean "
+        f"{cov.mean:.3f}. It is an approximate {LEVEL:.0%} interval, not the test.\n"
+    )
+
+
+def _not_run_notes_paired(comparisons: Sequence[dict[str, Any]]) -> str:
     notes: dict[str, str] = {}
     for c in comparisons:
         for side in ("method", "reference"):
             if c[f"{side}_not_run"] is not None:
                 notes[c[side]] = c[f"{side}_not_run"]
+    return "".join(f"- `{m}` not run: {reason}\n" for m, reason in notes.items())
+
+
+def _pairs(pair_rows: Sequence[dict[str, Any]], test_set: str) -> int:
+    """The number of distinct test pairs of ``test_set`` in ``pair_success.sql``'s rows."""
+    return len({r["pair"] for r in pair_rows if r["test_set"] == test_set})
+
+
+def _family(comparisons: Sequence[dict[str, Any]], family: str) -> list[dict[str, Any]]:
+    return [c for c in comparisons if c["family"] == family]
+
+
+def table4_paired(
+    comparisons: Sequence[dict[str, Any]], pair_rows: Sequence[dict[str, Any]], eps: Sequence[float]
+) -> str:
+    """Table IV's family: each task-loss variant minus its group's variant without a task loss
+    (the paper's comparison), then minus the pretrained network it starts from."""
+    kept = _family(comparisons, "table4")
+    if not kept:
+        return "Table IV has no task-loss variant to compare.\n"
     return (
-        "".join(f"\n- `{m}` not run: {reason}" for m, reason in notes.items())
-        + "\n- Cells: success rate of the method minus that of the reference on the same test "
-        f"pairs, with its {LEVEL:.0%} Tango score interval for a paired difference "
-        "(`xspec.report.intervals.paired_difference`); (w:l) counts the discordant pairs, w "
-        "where the method succeeds and the reference fails, l the reverse, and the difference "
-        "is (w − l) / pairs. An interval excluding 0 is McNemar's (asymptotic) test rejecting "
-        f"equal success rates at the {1 - LEVEL:.0%} level. Each interval holds for its own "
-        "comparison (no adjustment for the number of comparisons).\n"
-        "- Comparisons (`reports/sql/paired_comparisons.sql`): each learned method (and "
-        "SuperPoint) minus `sift` on the classical pipeline; each Table IV variant minus its "
-        "group's variant without a task loss (`base`, `xfeat_base`) on the weighted pipeline; "
-        "the networks trained from XFeat's (`xfeat_*`) minus XFeat's packaged network through "
-        "the same extraction and pipelines (`xfeat_net`) and, on the classical pipeline, minus "
-        "`xfeat_rot` and `sift_rot` (rotation search on for all); `xfeat` − `sift` and "
-        "`xfeat_rot` − `sift_rot`."
+        paired_table(kept, pair_rows, eps)
+        + _not_run_notes_paired(kept)
+        + "- Each task-loss variant minus its group's variant without a task loss (`base`, "
+        "`xfeat_base`: the paper's Table IV comparison), then minus the pretrained network it "
+        "starts from where that network is a method of the study (`xfeat_thermal`: does task "
+        "training beat its start?). One training per variant. Cells as in the paired tables "
+        "below.\n"
+    )
+
+
+def comparisons_paired(
+    comparisons: Sequence[dict[str, Any]], pair_rows: Sequence[dict[str, Any]], eps: Sequence[float]
+) -> str:
+    """The other two families: learned methods against SIFT (Table I's claim) and the networks
+    trained from XFeat's against XFeat itself, each its own table."""
+    table1 = _family(comparisons, "table1")
+    xfeat = _family(comparisons, "xfeat")
+    parts = []
+    if table1:
+        parts.append(
+            "### Against SIFT (Table I's claim)\n\n"
+            + paired_table(table1, pair_rows, eps)
+            + "\n- Each learned method (and SuperPoint) minus `sift` on the classical pipeline; "
+            "`xfeat` − `sift` and `xfeat_rot` − `sift_rot`.\n"
+        )
+    if xfeat:
+        parts.append(
+            "### The networks trained from XFeat's against XFeat\n\n"
+            + paired_table(xfeat, pair_rows, eps)
+            + "\n- The networks trained from XFeat's (`xfeat_*`) minus XFeat's packaged network "
+            "through the same extraction and pipelines (`xfeat_net`) and, on the classical "
+            "pipeline, minus `xfeat_rot` and `sift_rot` (rotation search on for all).\n"
+        )
+    return (
+        "\n".join(parts)
+        + "\n"
+        + _not_run_notes_paired([*table1, *xfeat])
+        + paired_note(_pairs(pair_rows, "test"))
+        + "- The comparisons and their families: `reports/sql/paired_comparisons.sql`.\n"
     )
 
 
@@ -383,11 +505,13 @@ def second_test_paired(
     methods = set((params.get("second_test") or {}).get("methods", []))
     kept = [c for c in comparisons if {c["method"], c["reference"]} <= methods]
     if not kept:
-        return "No comparison of the table above has both methods in `second_test.methods`.\n"
-    return paired_table(kept, pair_rows, eps, "second_test") + (
-        "\n- The comparisons of the table above whose two methods are both in "
+        return "No comparison of the tables above has both methods in `second_test.methods`.\n"
+    return (
+        paired_table(kept, pair_rows, eps, "second_test")
+        + "\n- The comparisons of the tables above whose two methods are both in "
         "`second_test.methods`, on the second test set's pairs (`pair_success.sql`, "
-        "`test_set = 'second_test'`); cells as above.\n"
+        "`test_set = 'second_test'`), one family for Holm's correction.\n"
+        + paired_note(_pairs(pair_rows, "second_test"))
     )
 
 
@@ -477,10 +601,13 @@ def render_report(con: duckdb.DuckDBPyConnection, sql_dir: str | Path, paper: Pa
         "## Table III: MultiPoint detection threshold, classical pipeline\n\n"
         + table3(results["table3_threshold.sql"], paper),
         "## Table IV: task-loss ablation, weighted pipeline\n\n"
-        + table4(results["table4_ablation.sql"], paper),
+        + table4(results["table4_ablation.sql"], paper)
+        + "\n### Table IV, paired: each task-loss variant against its reference and its start"
+        "\n\n"
+        + table4_paired(results["paired_comparisons.sql"], results["pair_success.sql"], eps),
         "## Paired differences in success\n\n"
-        + paired_table(results["paired_comparisons.sql"], results["pair_success.sql"], eps)
-        + _paired_notes(results["paired_comparisons.sql"]),
+        + comparisons_paired(results["paired_comparisons.sql"], results["pair_success.sql"],
+                             eps),
         "## Paired differences on the second test set\n\n"
         + second_test_paired(params, results["paired_comparisons.sql"],
                              results["pair_success.sql"], eps),
