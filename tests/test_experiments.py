@@ -503,3 +503,55 @@ def test_sweep_checks_the_params_file_of_each_point(tmp_path: Path, capsys, dvc_
     err = capsys.readouterr().err
     assert code == 2 and dvc_runs == [] and err.count("\n") == 1
     assert err.startswith("error: sweep point transfer=0.5: ") and "init = 'nope'" in err
+
+
+def test_trainings_pool_table_iv_over_the_experiments(
+    sweep, tmp_path: Path, monkeypatch, capsys
+) -> None:
+    """Three experiments as trainings: transfer against base (base's rows added here, each
+    experiment's transfer rows with ACE doubled), pooled per test pair: the numbers of
+    training_pairs.sql through xspec.trainings equal pooled_difference of the arrays read
+    back by hand; an unknown experiment is one error."""
+    import numpy as np
+
+    from xspec.report.pooled_tests import pooled_difference
+    from xspec.trainings import pooled_table
+
+    root, found, _ = sweep
+    out = tmp_path / "t.duckdb"
+    collect(root, out, experiments=found)
+    con = duckdb.connect(str(out))
+    con.execute(
+        "INSERT INTO registration SELECT * REPLACE ('base' AS method, ace * 2 AS ace) "
+        "FROM registration WHERE method = 'transfer'"
+    )
+    con.close()
+    names = ["workspace", "exp-half", "exp-double"]
+    sql = (ROOT / "reports/sql/training_pairs.sql").read_text()
+    result = _rows(out, sql)
+    con = open_database(out)
+    try:
+        columns = query(con, sql).columns
+    finally:
+        con.close()
+    rows = [dict(zip(columns, r, strict=True)) for r in result]
+    assert {(r["method"], r["reference"]) for r in rows} == {("transfer", "base")}
+    text, results = pooled_table(rows, names, draws=500)
+    for eps in (2.0, 10.0):
+        got = {
+            e: sorted((r["pair"], r["success"], r["reference_success"]) for r in rows
+                      if r["experiment"] == e and r["eps"] == eps)
+            for e in names
+        }  # fmt: skip
+        method = np.array([[s for _, s, _ in got[e]] for e in names])
+        reference = np.array([[s for _, _, s in got[e]] for e in names])
+        expected = pooled_difference(method, reference, draws=500)
+        assert results[(("transfer", "base"), eps)] == expected
+    assert "| `transfer` − `base` | 4 | 3 |" in text and "Holm" in text
+    monkeypatch.chdir(ROOT)
+    assert main(["experiments", "trainings", "--db", str(out), "--experiments",
+                 "workspace,exp-half,exp-double"]) == 0  # fmt: skip
+    assert "`transfer` − `base`" in capsys.readouterr().out
+    assert main(["experiments", "trainings", "--db", str(out), "--experiments",
+                 "workspace,nope"]) == 2  # fmt: skip
+    assert "nope" in capsys.readouterr().err

@@ -158,6 +158,14 @@ def _experiments_success(args: argparse.Namespace) -> int:
     return 0
 
 
+def _experiments_trainings(args: argparse.Namespace) -> int:
+    from xspec.trainings import trainings_report
+
+    names = [n.strip() for n in (args.experiments or "").split(",") if n.strip()] or None
+    sys.stdout.write(trainings_report(args.db, names, args.file))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="xspec", description="Cross-spectral point features: the study's command line."
@@ -281,6 +289,18 @@ def build_parser() -> argparse.ArgumentParser:
     exp_success.add_argument("--file", "-f", default="reports/sql/sweep_success.sql")
     exp_success.add_argument("--format", choices=("table", "csv", "json"), default="table")
     exp_success.set_defaults(func=_experiments_success)
+    exp_trainings = exp_sub.add_parser(
+        "trainings",
+        help="Table IV pooled over experiments that are trainings with other seeds: per "
+        "task-loss variant against its reference and its start, the exact sign-flip test "
+        "over test pairs, bootstrap intervals and Holm's correction",
+    )
+    exp_trainings.add_argument("--db", default="reports/experiments.duckdb", help="DuckDB file")
+    exp_trainings.add_argument("--file", "-f", default="reports/sql/training_pairs.sql")
+    exp_trainings.add_argument(
+        "--experiments", help="comma-separated experiment names (default: all with rows)"
+    )
+    exp_trainings.set_defaults(func=_experiments_trainings)
     return parser
 
 
