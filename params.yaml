@@ -171,8 +171,9 @@ evaluate:
   max_pairs: null           # null: the whole test set
   fast_inference: true      # learned methods: BatchNorm folded into the convolutions, channels-last (false: as trained)
   # bf16 autocast of the learned networks: never | native (AMX / AVX-512-BF16 CPUs, CUDA; fp32
-  # elsewhere) | always. never until measured on a native host: at most 1 of 48 test pairs may
-  # change at 10 px (issue 36's rule); this AVX2 EPYC has no native bf16, so it is not measured.
+  # elsewhere) | always. Issue 36's rule: at most 1 of 48 test pairs may change at 10 px. Measured
+  # on a Zen 5 EPYC (avx512_bf16): native changed up to 9 of 48 (xfeat_transfer, weighted), so
+  # never (runs/bf16/result.log).
   # (Not "off": YAML 1.1 readers, and DVC's rewrites under -S, turn a bare off into false.)
   bf16: never
   homography: {perspective: 0.2, scaling: 0.2, rotation: 1.5708, translation_overflow: 0.05, patch_ratio: 0.85}
