@@ -482,7 +482,9 @@ class TestSql:
                 "kind": "learned", "source": f"models/finetune/{name}.pt", "pipelines": ["weighted"]
             }  # fmt: skip
         raw["evaluate"]["methods"]["xf"] = {
-            "kind": "learned", "source": "models/pretrain/xf.pt", "pipelines": ["weighted"]
+            "kind": "learned",
+            "source": "models/pretrain/xf.pt",
+            "pipelines": ["weighted"],
         }  # the pretrained start is a method: its variants are compared with it too
         params = validate_params(raw)
         xf_dir = tmp_path / "xf"  # the start's results: transfer's rows under its name
