@@ -328,6 +328,34 @@ def test_sweep_commands_queue_a_grid_with_the_checkpoints(tmp_path: Path) -> Non
             sweep_commands(tmp_path, variant, grid)
 
 
+def test_seeds_commands_queue_one_training_per_seed(tmp_path: Path, dvc_runs, capsys) -> None:
+    """Other seeds of finetune.train.seed, the checkpoints copied in; bad seeds and the
+    workspace's own seed are refused before anything is queued (dvc_runs: none ran)."""
+    from xspec.errors import UserError
+    from xspec.experiments import seeds_commands
+
+    shutil.copy2(ROOT / "tests/params.tiny.yaml", tmp_path / "params.yaml")
+    (tmp_path / "models/finetune").mkdir(parents=True)
+    (tmp_path / "models/finetune/transfer.ckpt").write_bytes(b"x")
+    (tmp_path / "models/finetune/.gitignore").write_text("/*.ckpt\n")
+    _git(tmp_path, "init", "-q")
+    _git(tmp_path, "add", "-A")
+    own = yaml.safe_load((tmp_path / "params.yaml").read_text())["finetune"]["train"]["seed"]
+    other = [own + 1, own + 2]
+    queue, run = seeds_commands(tmp_path, f"{other[0]}, {other[1]}", "ft")
+    assert queue[3:] == [
+        "exp", "run", "--queue", "-n", "ft", "-C", "models/finetune/transfer.ckpt",
+        "-S", f"finetune.train.seed={other[0]},{other[1]}",
+    ]  # fmt: skip
+    assert run[3:] == ["exp", "run", "--run-all", "-j", "1"]
+    for bad, match in ((f"{own}", "workspace's own"), ("1,1", "repeated"), ("-1", "integers"),
+                       ("1.5", "integers"), ("", "integers")):  # fmt: skip
+        with pytest.raises(UserError, match=match):
+            seeds_commands(tmp_path, bad)
+    assert main(["experiments", "seeds", "x", "--repo", str(tmp_path)]) == 2
+    assert "integers" in capsys.readouterr().err and dvc_runs == []
+
+
 # The malicious params key of the review: it closed the CREATE TABLE and wrote p.txt.
 EVIL_KEY = """z" BIGINT); COPY (SELECT 'x') TO 'p.txt'; CREATE TABLE t2 ("a"""
 

@@ -86,3 +86,18 @@ def test_bad_shapes_are_refused() -> None:
         pair_differences(np.ones((2, 5), bool), np.ones((1, 4), bool))
     with pytest.raises(ValueError, match="trainings, pairs"):
         pair_differences(np.ones((2, 2, 2), bool), np.ones((1, 2), bool))
+
+
+def test_training_experiments_are_the_seed_changes_one_per_seed() -> None:
+    from xspec.trainings import training_experiments
+
+    rows = [
+        ("workspace", "", 0.0),
+        ("ft1", "finetune.train.seed=1", 1.0),
+        ("bf16", 'evaluate.bf16="native"', 0.0),  # another change: not a training
+        ("both", "finetune.train.seed=2 evaluate.seed=3", 2.0),
+        ("ft1b", "finetune.train.seed=1", 1.0),  # the same seed again: counted once
+        ("ft2", "finetune.train.seed=2", 2.0),
+        ("rerun", "", 0.0),  # the workspace's recipe and seed: a duplicate
+    ]
+    assert training_experiments(rows) == ["workspace", "ft1", "ft2"]

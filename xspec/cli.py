@@ -110,9 +110,6 @@ def _experiments_collect(args: argparse.Namespace) -> int:
 
 
 def _experiments_sweep(args: argparse.Namespace) -> int:
-    import shlex
-    import subprocess
-
     from xspec.errors import UserError
     from xspec.experiments import sweep_commands
 
@@ -123,6 +120,24 @@ def _experiments_sweep(args: argparse.Namespace) -> int:
             raise UserError(f"{item}: give WEIGHT=v1,v2,...")
         grid[weight.strip()] = values
     queue, run = sweep_commands(args.repo, args.variant, grid, args.name, args.jobs)
+    return _run_queue(args, queue, run)
+
+
+def _experiments_seeds(args: argparse.Namespace) -> int:
+    from xspec.experiments import seeds_commands
+
+    queue, run = seeds_commands(args.repo, args.seeds, args.name, args.jobs)
+    return _run_queue(args, queue, run)
+
+
+def _run_queue(args: argparse.Namespace, queue: list[str], run: list[str]) -> int:
+    """Print and run the queueing command (and, with --run, the queue); exit 2 naming the
+    experiments that failed."""
+    import shlex
+    import subprocess
+
+    from xspec.errors import UserError
+
     for cmd in (queue, run) if args.run else (queue,):
         print("$ " + shlex.join(["dvc", *cmd[3:]]), flush=True)
         if subprocess.run(cmd, cwd=args.repo, check=False).returncode != 0:
@@ -280,6 +295,18 @@ def build_parser() -> argparse.ArgumentParser:
     exp_sweep.add_argument("--jobs", "-j", type=int, default=1, help="experiments at a time")
     exp_sweep.add_argument("--repo", default=".", help="the project (default: here)")
     exp_sweep.set_defaults(func=_experiments_sweep)
+    exp_seeds = exp_sub.add_parser(
+        "seeds",
+        help="queue another training of every fine-tuning variant per seed as DVC experiments "
+        "(dvc exp run --queue -S finetune.train.seed=..., the checkpoints copied in) and, with "
+        "--run, run them; then collect and `xspec experiments trainings`",
+    )
+    exp_seeds.add_argument("seeds", help="comma-separated seeds, e.g. 1,2")
+    exp_seeds.add_argument("--name", "-n", help="experiment names <name>-1, <name>-2, ...")
+    exp_seeds.add_argument("--run", action="store_true", help="then run the queue")
+    exp_seeds.add_argument("--jobs", "-j", type=int, default=1, help="experiments at a time")
+    exp_seeds.add_argument("--repo", default=".", help="the project (default: here)")
+    exp_seeds.set_defaults(func=_experiments_seeds)
     exp_success = exp_sub.add_parser(
         "success",
         help="run a query with successes and pairs columns (default reports/sql/"

@@ -761,6 +761,18 @@ def sweep_commands(
         axes[weight] = [_sweep_value(key, v) for v in items]
         overrides += ["-S", f"{key}={','.join(items)}"]
     _check_grid(params, variant, axes, root / "params.yaml")
+    return _queue_commands(root, overrides, name, jobs)
+
+
+def _queue_commands(
+    root: Path, overrides: list[str], name: str | None, jobs: int
+) -> tuple[list[str], list[str]]:
+    """``dvc exp run --queue`` with every training checkpoint copied in (``-C``) and the
+    ``-S`` overrides, and the command that runs the queue.
+
+    Raises:
+        UserError: a checkpoint folder git does not hold (the queued clone would lack it).
+    """
     copies = sorted(p.relative_to(root).as_posix() for p in root.glob("models/*/*.ckpt"))
     for folder in sorted({str(Path(c).parent) for c in copies}):
         if not _git(root, "ls-files", "--", folder).stdout.strip():
@@ -773,6 +785,44 @@ def sweep_commands(
     queue = [*dvc, "--queue", *(["-n", name] if name else [])]
     queue += [x for path in copies for x in ("-C", path)] + overrides
     return queue, [*dvc, "--run-all", "-j", str(jobs)]
+
+
+def seeds_commands(
+    root: str | Path, seeds: str, name: str | None = None, jobs: int = 1
+) -> tuple[list[str], list[str]]:
+    """The two DVC commands that train every fine-tuning variant again with other seeds.
+
+    One experiment per seed (``-S finetune.train.seed=s1,s2,...``), queued with the training
+    checkpoints copied in (as :func:`sweep_commands`); each reruns every ``finetune@`` stage
+    and what reads its networks, never pretraining. ``xspec experiments collect`` then
+    ``xspec experiments trainings`` pool them with the workspace's training.
+
+    Args:
+        root: the project.
+        seeds: comma-separated integers >= 0, none of them the workspace's own
+            ``finetune.train.seed`` (that training is the workspace).
+        name: experiment name prefix.
+        jobs: experiments run at a time.
+
+    Raises:
+        UserError: a seed that is not an integer >= 0, a repeated seed, or the workspace's.
+    """
+    root = Path(root)
+    params = read_yaml(root / "params.yaml")
+    train = ((params if isinstance(params, dict) else {}).get("finetune") or {}).get("train")
+    own = (train or {}).get("seed", 0)
+    items = [v.strip() for v in seeds.split(",")]
+    if not all(v.isdigit() for v in items):
+        raise UserError(f"finetune.train.seed = {seeds!r}: give integers >= 0, separated by commas")
+    values = [int(v) for v in items]
+    if len(set(values)) != len(values):
+        raise UserError(f"finetune.train.seed = {seeds!r}: a seed is repeated")
+    if own in values:
+        raise UserError(
+            f"finetune.train.seed = {own} is the workspace's own training; give other seeds"
+        )
+    overrides = ["-S", f"finetune.train.seed={','.join(str(v) for v in values)}"]
+    return _queue_commands(root, overrides, name, jobs)
 
 
 def with_intervals(columns: list[str], rows: list[tuple]) -> tuple[list[str], list[tuple]]:

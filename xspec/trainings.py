@@ -11,6 +11,7 @@ table.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -116,9 +117,32 @@ NOTE = """
 """
 
 
+SEED_KEY = "finetune.train.seed"
+SEED_CHANGE = re.compile(r"^finetune\.train\.seed=\d+$")
+EXPERIMENTS_SQL = f"""
+SELECT x.experiment, coalesce(x.changed, '') AS changed, p.number AS seed
+FROM experiments x
+LEFT JOIN params p ON p.experiment = x.experiment AND p.key = '{SEED_KEY}'
+WHERE x.loaded
+ORDER BY x.experiment <> 'workspace', x.created, x.experiment
+"""
+
+
+def training_experiments(rows: Sequence[tuple[str, str, float | None]]) -> list[str]:
+    """The experiments that are trainings of the workspace's recipe: (experiment, changed
+    params, seed) rows -> the names whose only change from their baseline is
+    ``finetune.train.seed`` (or nothing), one per seed, the first of each kept (the
+    workspace first)."""
+    kept: dict[float | None, str] = {}
+    for name, changed, seed in rows:
+        if (not changed or SEED_CHANGE.match(changed)) and seed not in kept:
+            kept[seed] = name
+    return list(kept.values())
+
+
 def trainings_report(db: str | Path, experiments: Sequence[str] | None, sql: str | Path) -> str:
     """Run ``sql`` on the experiments database and render :func:`pooled_table`; with no
-    ``experiments`` given, every experiment that has rows."""
+    ``experiments`` given, :func:`training_experiments` chooses them."""
     from xspec.evaluation.results import open_database, query
 
     if not Path(sql).is_file():
@@ -126,8 +150,8 @@ def trainings_report(db: str | Path, experiments: Sequence[str] | None, sql: str
     con = open_database(db)
     try:
         result = query(con, Path(sql).read_text())
+        names = list(experiments or training_experiments(query(con, EXPERIMENTS_SQL).rows))
     finally:
         con.close()
     rows = [dict(zip(result.columns, r, strict=True)) for r in result.rows]
-    names = list(experiments) if experiments else list(dict.fromkeys(r["experiment"] for r in rows))
     return pooled_table(rows, names)[0]
