@@ -181,6 +181,14 @@ def _experiments_trainings(args: argparse.Namespace) -> int:
     return 0
 
 
+def _queue_options(parser: argparse.ArgumentParser) -> None:
+    """The options of a command that queues DVC experiments (sweep, seeds)."""
+    parser.add_argument("--name", "-n", help="experiment names <name>-1, <name>-2, ...")
+    parser.add_argument("--run", action="store_true", help="then run the queue")
+    parser.add_argument("--jobs", "-j", type=int, default=1, help="experiments at a time")
+    parser.add_argument("--repo", default=".", help="the project (default: here)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="xspec", description="Cross-spectral point features: the study's command line."
@@ -290,10 +298,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="WEIGHT=v1,v2,... with WEIGHT one of transfer, corner, frobenius, descriptor, "
         "detector (lambda_T, C, F, D, K); several give their product",
     )
-    exp_sweep.add_argument("--name", "-n", help="experiment names <name>-1, <name>-2, ...")
-    exp_sweep.add_argument("--run", action="store_true", help="then run the queue")
-    exp_sweep.add_argument("--jobs", "-j", type=int, default=1, help="experiments at a time")
-    exp_sweep.add_argument("--repo", default=".", help="the project (default: here)")
+    _queue_options(exp_sweep)
     exp_sweep.set_defaults(func=_experiments_sweep)
     exp_seeds = exp_sub.add_parser(
         "seeds",
@@ -302,10 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--run, run them; then collect and `xspec experiments trainings`",
     )
     exp_seeds.add_argument("seeds", help="comma-separated seeds, e.g. 1,2")
-    exp_seeds.add_argument("--name", "-n", help="experiment names <name>-1, <name>-2, ...")
-    exp_seeds.add_argument("--run", action="store_true", help="then run the queue")
-    exp_seeds.add_argument("--jobs", "-j", type=int, default=1, help="experiments at a time")
-    exp_seeds.add_argument("--repo", default=".", help="the project (default: here)")
+    _queue_options(exp_seeds)
     exp_seeds.set_defaults(func=_experiments_seeds)
     exp_success = exp_sub.add_parser(
         "success",
@@ -325,7 +327,9 @@ def build_parser() -> argparse.ArgumentParser:
     exp_trainings.add_argument("--db", default="reports/experiments.duckdb", help="DuckDB file")
     exp_trainings.add_argument("--file", "-f", default="reports/sql/training_pairs.sql")
     exp_trainings.add_argument(
-        "--experiments", help="comma-separated experiment names (default: all with rows)"
+        "--experiments",
+        help="comma-separated experiment names (default: the workspace and the experiments "
+        "whose only change is finetune.train.seed, one per seed)",
     )
     exp_trainings.set_defaults(func=_experiments_trainings)
     return parser

@@ -139,10 +139,11 @@ def pooled_difference(
             pretrained start every fine-tuning began from).
         draws, seed: of the bootstrap interval.
     """
+    method, reference = _outcomes(method, "method"), _outcomes(reference, "reference")
     numerators, denominator = pair_differences(method, reference)
     d = numerators / denominator
     low, high = bootstrap_interval(d, draws, seed)
-    k, k_ref = _outcomes(method, "method").shape[0], _outcomes(reference, "reference").shape[0]
+    k, k_ref = len(method), len(reference)
     return PooledDifference(
         pairs=len(d),
         trainings=k,
